@@ -1,0 +1,1 @@
+"""fourphase hardware-in-the-loop: virtual device, kinematic stub, terrains, simavr harness."""
