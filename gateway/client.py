@@ -1,0 +1,156 @@
+"""The host side of the wire contract's request/response part: handshake, CONFIG, ARM.
+
+:class:`DeviceClient` wraps a :class:`~gateway.link.SerialLink` with the requests of
+``firmware_proto/spec.md`` and turns every refusal into a clear exception.  The
+real-time loop (:mod:`gateway.runner`) uses it to bring a device up and then streams
+STATE/CMD itself.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+from firmware_proto import SCHEMA_HASH, Frame
+from firmware_proto.messages import (
+    PROTO_MAJOR,
+    PROTO_MINOR,
+    Ack,
+    Arm,
+    Caps,
+    Config,
+    Counters,
+    Disarm,
+    Error,
+    ErrorCode,
+    Estop,
+    GetCounters,
+    Hello,
+    Message,
+    MsgType,
+    Ping,
+    Pong,
+)
+from gateway.exceptions import (
+    DeviceRefusedError,
+    DeviceResetError,
+    HandshakeError,
+    VersionMismatchError,
+)
+from gateway.link import SerialLink
+
+
+@dataclass(frozen=True)
+class ClockSample:
+    """One PING/PONG exchange: round trip and device-minus-host clock offset, µs."""
+
+    rtt_us: int
+    offset_us: float
+
+
+class DeviceClient:
+    """Requests to one device over one link."""
+
+    def __init__(self, link: SerialLink, *, timeout: float = 1.0) -> None:
+        self.link = link
+        self.timeout = timeout
+        self.caps: Caps | None = None
+        self.boot_count: int | None = None
+
+    # ------------------------------------------------------------------ helpers
+    def _request(self, msg: Message, answer: type[Message]) -> Frame:
+        seq = self.link.send(msg)
+
+        def matches(f: Frame) -> bool:
+            if isinstance(f.msg, Error) and f.msg.ref_type == int(msg.TYPE):
+                return True
+            if isinstance(f.msg, Ack):
+                return f.msg.ref_type == int(msg.TYPE) and f.msg.ref_seq == seq
+            return isinstance(f.msg, answer)
+
+        frame, _ = self.link.wait_for(matches, self.timeout)
+        if frame is None:
+            raise DeviceRefusedError(
+                f"{self.link.url}: no answer to {msg.TYPE.name} within {self.timeout:.1f} s")
+        if isinstance(frame.msg, Error):
+            raise DeviceRefusedError(
+                f"device refused {msg.TYPE.name}: {ErrorCode(frame.msg.code).name}: "
+                f"{frame.msg.text}", frame.msg.code)
+        if isinstance(frame.msg, Ack) and frame.msg.status != 0:
+            raise DeviceRefusedError(f"device refused {msg.TYPE.name} (ACK status "
+                                     f"{frame.msg.status})")
+        return frame
+
+    # ------------------------------------------------------------------ requests
+    def hello(self, session: int, *, proto_major: int = PROTO_MAJOR,
+              schema_hash: int = SCHEMA_HASH) -> Caps:
+        """Open ``session``: HELLO, wait for CAPS, check versions. Raises on any refusal."""
+        if not 1 <= session <= 0xFFFF:
+            raise HandshakeError(f"session must be 1..65535, got {session}")
+        self.link.session = session
+        hello = Hello(proto_major, PROTO_MINOR, session, schema_hash)
+        self.link.send(hello, session=session)
+
+        def answer(f: Frame) -> bool:
+            return isinstance(f.msg, Caps) or (
+                isinstance(f.msg, Error) and f.msg.ref_type == int(MsgType.HELLO))
+
+        frame, _ = self.link.wait_for(answer, self.timeout)
+        if frame is None:
+            raise HandshakeError(f"{self.link.url}: no CAPS within {self.timeout:.1f} s "
+                                 "(is a fourphase device on this port, at this baud rate?)")
+        if isinstance(frame.msg, Error):
+            code = ErrorCode(frame.msg.code) if frame.msg.code in ErrorCode._value2member_map_ \
+                else frame.msg.code
+            text = f"device refused HELLO: {getattr(code, 'name', code)}: {frame.msg.text}"
+            if frame.msg.code in (ErrorCode.VERSION_MISMATCH, ErrorCode.SCHEMA_MISMATCH):
+                raise VersionMismatchError(text)
+            raise HandshakeError(text)
+        caps = frame.msg
+        assert isinstance(caps, Caps)
+        if caps.proto_major != PROTO_MAJOR:
+            raise VersionMismatchError(
+                f"device speaks protocol {caps.proto_major}.{caps.proto_minor}, host speaks "
+                f"{PROTO_MAJOR}.{PROTO_MINOR}: update the firmware or the gateway")
+        if caps.schema_hash != SCHEMA_HASH:
+            raise VersionMismatchError(
+                f"device schema 0x{caps.schema_hash:08X} differs from host schema "
+                f"0x{SCHEMA_HASH:08X}: firmware and gateway were built from different specs")
+        if frame.session != session:
+            raise HandshakeError(f"CAPS for session {frame.session}, asked for {session}")
+        if self.boot_count is not None and caps.boot_count != self.boot_count:
+            self.caps = caps
+            self.boot_count = caps.boot_count
+            raise DeviceResetError(
+                f"device rebooted (boot count now {caps.boot_count}, reset cause "
+                f"0x{caps.reset_cause:02X}); it is SAFE and must be re-armed")
+        self.caps = caps
+        self.boot_count = caps.boot_count
+        return caps
+
+    def configure(self, config: Config) -> None:
+        self._request(config, Ack)
+
+    def arm(self) -> None:
+        self._request(Arm(), Ack)
+
+    def disarm(self) -> None:
+        self._request(Disarm(), Ack)
+
+    def estop(self) -> None:
+        self._request(Estop(), Ack)
+
+    def counters(self) -> Counters:
+        msg = self._request(GetCounters(), Counters).msg
+        assert isinstance(msg, Counters)
+        return msg
+
+    def ping(self) -> ClockSample:
+        h0 = time.monotonic_ns() // 1000
+        frame = self._request(Ping(h0), Pong)
+        h1 = time.monotonic_ns() // 1000
+        pong = frame.msg
+        assert isinstance(pong, Pong)
+        rtt = (h1 - h0) - (pong.device_tx_us - pong.device_rx_us)
+        offset = ((pong.device_rx_us - h0) + (pong.device_tx_us - h1)) / 2
+        return ClockSample(rtt, offset)

@@ -1,0 +1,131 @@
+"""Links: a byte transport plus the frame codec, opened by URL.
+
+Every device is opened through :func:`serial.serial_for_url`: a real port
+(``/dev/ttyACM0``), ``loop://``, ``socket://host:port``, a pty path, or ``hilsim://``
+(registered by the ``fourphase.url_handlers`` entry point group, so that this package
+never imports :mod:`hil`).
+"""
+
+from __future__ import annotations
+
+import importlib
+import time
+from importlib.metadata import entry_points
+from typing import Any
+
+import serial
+
+from firmware_proto import Frame, FrameDecoder, encode
+from firmware_proto.messages import Message
+from gateway.exceptions import LinkClosedError, LinkError
+
+DEFAULT_BAUD = 1_000_000
+_registered = False
+
+
+def register_url_handlers() -> None:
+    """Append every package of the ``fourphase.url_handlers`` group to pyserial's list."""
+    global _registered
+    if _registered:
+        return
+    for ep in entry_points(group="fourphase.url_handlers"):
+        module = importlib.import_module(ep.value)
+        register = getattr(module, "register", None)
+        if callable(register):
+            register()
+        elif ep.value not in serial.protocol_handler_packages:
+            serial.protocol_handler_packages.append(ep.value)
+    _registered = True
+
+
+def open_port(url: str, baudrate: int = DEFAULT_BAUD, timeout: float = 0.05) -> Any:
+    """Open ``url`` with pyserial, turning its errors into one clear :class:`LinkError`."""
+    register_url_handlers()
+    try:
+        return serial.serial_for_url(url, baudrate=baudrate, timeout=timeout,
+                                     write_timeout=1.0)
+    except (serial.SerialException, ValueError, OSError) as exc:
+        raise LinkError(f"cannot open device {url!r}: {exc}") from exc
+
+
+class SerialLink:
+    """Frames over a pyserial port: :meth:`send` a message, :meth:`receive` frames.
+
+    The link numbers the frames it sends (one u16 ``seq`` counter) and stamps them with
+    the current ``session``.  It keeps a :class:`~firmware_proto.FrameDecoder` whose
+    counters say what arrived corrupt.
+    """
+
+    def __init__(self, port: Any, url: str = "") -> None:
+        self.port = port
+        self.url = url or str(getattr(port, "portstr", ""))
+        self.decoder = FrameDecoder()
+        self.session = 0
+        self.tx_seq = 0
+        self.bytes_tx = 0
+        self.rx_log: list[bytes] | None = None  #: set to a list to keep every raw chunk read
+
+    @classmethod
+    def open(cls, url: str, baudrate: int = DEFAULT_BAUD, timeout: float = 0.05) -> SerialLink:
+        return cls(open_port(url, baudrate, timeout), url)
+
+    def send(self, msg: Message, session: int | None = None) -> int:
+        """Encode and write one message; returns the header seq it was sent with."""
+        seq = self.tx_seq
+        frame = encode(msg, self.session if session is None else session, seq)
+        self.tx_seq = (seq + 1) & 0xFFFF
+        try:
+            self.port.write(frame)
+        except (serial.SerialException, OSError) as exc:
+            raise LinkClosedError(f"{self.url}: write failed: {exc}") from exc
+        self.bytes_tx += len(frame)
+        return seq
+
+    def receive(self, timeout: float | None = None) -> list[Frame]:
+        """Frames that arrived; waits up to ``timeout`` s (port default if None) for the first."""
+        port = self.port
+        if timeout is not None:
+            port.timeout = timeout
+        try:
+            first = port.read(1)
+            rest = port.read(port.in_waiting) if first and port.in_waiting else b""
+        except (serial.SerialException, OSError) as exc:
+            raise LinkClosedError(f"{self.url}: read failed: {exc}") from exc
+        data = first + rest
+        if not data:
+            return []
+        if self.rx_log is not None:
+            self.rx_log.append(data)
+        return self.decoder.feed(data)
+
+    def wait_for(self, predicate: Any, timeout: float) -> tuple[Frame | None, list[Frame]]:
+        """Receive until a frame satisfies ``predicate``; returns it and every frame seen."""
+        deadline = time.monotonic() + timeout
+        seen: list[Frame] = []
+        while True:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                return None, seen
+            for frame in self.receive(min(remaining, 0.05)):
+                seen.append(frame)
+                if predicate(frame):
+                    return frame, seen
+
+    def reset_input(self) -> None:
+        try:
+            self.port.reset_input_buffer()
+        except (serial.SerialException, OSError) as exc:
+            raise LinkClosedError(f"{self.url}: {exc}") from exc
+        self.decoder.reset()
+
+    def close(self) -> None:
+        try:
+            self.port.close()
+        except (serial.SerialException, OSError):
+            pass
+
+    def __enter__(self) -> SerialLink:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

@@ -1,0 +1,247 @@
+"""The Python virtual device: :class:`~hil.device_core.DeviceCore` in real time.
+
+A thin I/O shell around the sans-I/O core.  Device time is the wall clock (monotonic)
+since the device started; a thread sleeps until the core's next deadline or until the
+host sends bytes.  Two ways in:
+
+- :class:`VirtualDevice` with :meth:`VirtualDevice.open_pipe` gives an in-process byte
+  pipe; the ``hilsim://`` pyserial URL handler (:mod:`hil.urlhandler`) uses it.
+- :meth:`VirtualDevice.serve_pty` serves the device on a real pty pair, so any serial
+  program (pyserial, minicom, the gateway) can open ``device.pty_path``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import select
+import threading
+import time
+import tty
+from collections.abc import Callable
+
+from firmware_proto.messages import ResetCause
+from hil.device_core import DeviceCore
+from hil.exceptions import HilError
+from hil.plant import HeldPlant, Plant
+
+
+def _now_us() -> int:
+    return time.monotonic_ns() // 1000
+
+
+class _Pipe:
+    """One direction of an in-process byte stream with blocking, timed reads."""
+
+    def __init__(self) -> None:
+        self._buf = bytearray()
+        self._cond = threading.Condition()
+        self.closed = False
+
+    def write(self, data: bytes) -> None:
+        with self._cond:
+            self._buf += data
+            self._cond.notify_all()
+
+    def read(self, size: int, timeout: float | None) -> bytes:
+        deadline = None if timeout is None else time.monotonic() + timeout
+        with self._cond:
+            while len(self._buf) < size and not self.closed:
+                remaining = None if deadline is None else deadline - time.monotonic()
+                if remaining is not None and remaining <= 0:
+                    break
+                self._cond.wait(remaining)
+            out = bytes(self._buf[:size])
+            del self._buf[:size]
+            return out
+
+    def read_available(self) -> bytes:
+        with self._cond:
+            out = bytes(self._buf)
+            self._buf.clear()
+            return out
+
+    def wait(self, timeout: float) -> None:
+        with self._cond:
+            if not self._buf and not self.closed:
+                self._cond.wait(timeout)
+
+    def __len__(self) -> int:
+        with self._cond:
+            return len(self._buf)
+
+    def clear(self) -> None:
+        with self._cond:
+            self._buf.clear()
+
+    def close(self) -> None:
+        with self._cond:
+            self.closed = True
+            self._cond.notify_all()
+
+
+class PipeEnd:
+    """The host's end of an in-process link: what the ``hilsim://`` port reads and writes."""
+
+    def __init__(self, to_device: _Pipe, from_device: _Pipe) -> None:
+        self._tx = to_device
+        self._rx = from_device
+
+    def write(self, data: bytes) -> int:
+        if self._tx.closed:
+            raise HilError("virtual device link is closed")
+        self._tx.write(data)
+        return len(data)
+
+    def read(self, size: int, timeout: float | None) -> bytes:
+        return self._rx.read(size, timeout)
+
+    @property
+    def in_waiting(self) -> int:
+        return len(self._rx)
+
+    def reset_input(self) -> None:
+        self._rx.clear()
+
+    def close(self) -> None:
+        self._tx.close()
+
+
+class VirtualDevice:
+    """The device of ``firmware_proto/spec.md`` in Python, in real time.
+
+    Parameters
+    ----------
+    plant
+        What stands behind the inputs and coils (a :class:`~hil.plant.HeldPlant` by default).
+    """
+
+    def __init__(self, plant: Plant | None = None, *, boot_count: int = 1) -> None:
+        self.plant: Plant = plant if plant is not None else HeldPlant()
+        self._t0 = _now_us()
+        self._lock = threading.RLock()
+        self.core = DeviceCore(self.plant, boot_count=boot_count)
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._to_device: _Pipe | None = None
+        self._from_device: _Pipe | None = None
+        self._pty_master: int | None = None
+        self._pty_slave: int | None = None
+        self.pty_path: str | None = None
+        self._write: Callable[[bytes], None] | None = None
+
+    def now_us(self) -> int:
+        """Device time: microseconds since this device was created."""
+        return _now_us() - self._t0
+
+    # ------------------------------------------------------------------ transports
+    def open_pipe(self) -> PipeEnd:
+        """Start the device on an in-process pipe and return the host's end of it."""
+        self._require_stopped()
+        self._to_device, self._from_device = _Pipe(), _Pipe()
+        from_device = self._from_device
+        self._write = from_device.write
+        self._start(self._run_pipe)
+        return PipeEnd(self._to_device, self._from_device)
+
+    def serve_pty(self) -> str:
+        """Start the device on a new pty pair; returns the path a serial program opens."""
+        self._require_stopped()
+        master, slave = os.openpty()
+        tty.setraw(master)
+        tty.setraw(slave)
+        self._pty_master, self._pty_slave = master, slave
+        self.pty_path = os.ttyname(slave)
+
+        def write(data: bytes) -> None:
+            view = memoryview(data)
+            while view:
+                try:
+                    n = os.write(master, view)
+                except BlockingIOError:
+                    time.sleep(0.0005)
+                    continue
+                view = view[n:]
+
+        self._write = write
+        self._start(self._run_pty)
+        return self.pty_path
+
+    def _require_stopped(self) -> None:
+        if self._thread is not None:
+            raise HilError("virtual device is already running")
+
+    def _start(self, target: Callable[[], None]) -> None:
+        self._stop.clear()
+        self._thread = threading.Thread(target=target, name="virtual-device", daemon=True)
+        self._thread.start()
+
+    # ------------------------------------------------------------------ loops
+    def _timeout(self) -> float:
+        with self._lock:
+            dt = self.core.next_deadline_us() - self.now_us()
+        return min(max(dt / 1e6, 0.0), 0.05)
+
+    def _emit(self, data: bytes) -> None:
+        if data and self._write is not None:
+            self._write(data)
+
+    def _run_pipe(self) -> None:
+        assert self._to_device is not None
+        pipe = self._to_device
+        while not self._stop.is_set() and not pipe.closed:
+            pipe.wait(self._timeout())
+            data = pipe.read_available()
+            with self._lock:
+                now = self.now_us()
+                out = self.core.feed(data, now) if data else self.core.poll(now)
+            self._emit(out)
+
+    def _run_pty(self) -> None:
+        master = self._pty_master
+        assert master is not None
+        while not self._stop.is_set():
+            try:
+                ready, _, _ = select.select([master], [], [], self._timeout())
+            except (OSError, ValueError):
+                return
+            data = b""
+            if ready:
+                try:
+                    data = os.read(master, 4096)
+                except OSError:
+                    data = b""
+            with self._lock:
+                now = self.now_us()
+                out = self.core.feed(data, now) if data else self.core.poll(now)
+            try:
+                self._emit(out)
+            except OSError:
+                return
+
+    # ------------------------------------------------------------------ control
+    def reset(self, cause: ResetCause = ResetCause.EXTERNAL) -> None:
+        """Reset the device as its reset pin would: it reboots SAFE with boot_count + 1."""
+        with self._lock:
+            self.core.reset(self.now_us(), cause)
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._to_device is not None:
+            self._to_device.close()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+            self._thread = None
+        for fd in (self._pty_master, self._pty_slave):
+            if fd is not None:
+                with contextlib.suppress(OSError):
+                    os.close(fd)
+        self._pty_master = self._pty_slave = None
+        if self._from_device is not None:
+            self._from_device.close()
+
+    def __enter__(self) -> VirtualDevice:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
