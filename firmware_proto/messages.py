@@ -441,7 +441,7 @@ Message = (
 )
 
 MESSAGE_TYPES: dict[MsgType, type[Message]] = {
-    cls.TYPE: cls  # type: ignore[misc]
+    cls.TYPE: cls
     for cls in (Hello, Caps, Config, Arm, Disarm, Estop, Cmd, Ping, GetCounters,
                 Ack, State, Counters, Pong, Error)
 }

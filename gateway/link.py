@@ -8,6 +8,7 @@ never imports :mod:`hil`).
 
 from __future__ import annotations
 
+import contextlib
 import importlib
 import time
 from importlib.metadata import entry_points
@@ -119,10 +120,8 @@ class SerialLink:
         self.decoder.reset()
 
     def close(self) -> None:
-        try:
+        with contextlib.suppress(serial.SerialException, OSError):
             self.port.close()
-        except (serial.SerialException, OSError):
-            pass
 
     def __enter__(self) -> SerialLink:
         return self

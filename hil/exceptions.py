@@ -9,3 +9,15 @@ class HilError(Exception):
 
 class HilUrlError(HilError, ValueError):
     """A ``hilsim://`` URL that cannot be understood."""
+
+
+class TerrainSpecError(HilError, ValueError):
+    """A terrain specification (``flat``, ``slope:DEG``, ``obstacles:MM`` ...) that is not valid."""
+
+
+class ModelError(HilError, ValueError):
+    """The kinematic robot model was given input it cannot use (a bad drive, time going back)."""
+
+
+class ClosedLoopError(HilError, RuntimeError):
+    """The in-process closed loop cannot run (a bad option, a controller that misbehaves)."""

@@ -16,11 +16,10 @@ from __future__ import annotations
 
 import threading
 import urllib.parse
-from typing import Any
 
 from serial.serialutil import PortNotOpenError, SerialBase, SerialException
 
-from hil.exceptions import HilUrlError
+from hil.exceptions import HilError, HilUrlError
 from hil.plant import HeldPlant, Plant
 from hil.virtual_device import PipeEnd, VirtualDevice
 
@@ -46,11 +45,13 @@ def _robot_plant(query: dict[str, list[str]]) -> Plant:
         seed = int(query.get("seed", ["1"])[0])
     except ValueError:
         raise HilUrlError(f"hilsim: seed must be an integer, got {query['seed'][0]!r}") from None
-    from hil.model import RobotModel  # the kinematic stub
-    from hil.terrain import parse_terrain
+    from hil.exceptions import HilError
+    from hil.model.robot import RobotModel  # the kinematic stub
 
-    robot_model: Any = RobotModel
-    return robot_model(terrain=parse_terrain(terrain), seed=seed)  # type: ignore[no-any-return]
+    try:
+        return RobotModel(terrain=terrain, seed=seed)
+    except (HilError, ValueError) as exc:
+        raise HilUrlError(f"hilsim: {exc}") from exc
 
 
 def device_for_url(url: str) -> tuple[VirtualDevice, bool]:
@@ -80,6 +81,7 @@ def device_for_url(url: str) -> tuple[VirtualDevice, bool]:
 class Serial(SerialBase):  # type: ignore[misc]
     """pyserial port class for ``hilsim://`` (found by ``serial.serial_for_url``)."""
 
+    is_open: bool = False
     _end: PipeEnd | None = None
     _device: VirtualDevice | None = None
     _owned = False
@@ -130,7 +132,10 @@ class Serial(SerialBase):  # type: ignore[misc]
     def write(self, data: bytes | bytearray | memoryview) -> int:
         if self._end is None:
             raise PortNotOpenError()
-        return self._end.write(bytes(data))
+        try:
+            return self._end.write(bytes(data))
+        except HilError as exc:
+            raise SerialException(str(exc)) from exc
 
     def flush(self) -> None:
         if self._end is None:
