@@ -73,7 +73,9 @@ class SerialLink:
     def send(self, msg: Message, session: int | None = None) -> int:
         """Encode and write one message; returns the header seq it was sent with."""
         seq = self.tx_seq
-        frame = encode(msg, self.session if session is None else session, seq)
+        # A leading delimiter flushes whatever line noise the receiver holds, so that
+        # noise can cost at most itself, never the next frame (spec.md 2).
+        frame = b"\x00" + encode(msg, self.session if session is None else session, seq)
         self.tx_seq = (seq + 1) & 0xFFFF
         try:
             self.port.write(frame)

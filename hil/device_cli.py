@@ -1,0 +1,58 @@
+"""``fourphase device serve``: the Python virtual device on a real pty, for any serial program.
+
+The first line printed is the pty path (``/dev/pts/N``); open it with the gateway
+(``fourphase run --port /dev/pts/N``), pyserial, or a terminal program.  Runs until
+interrupted (or for ``--duration`` seconds).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from typing import Any
+
+from hil.exceptions import HilError
+from hil.plant import HeldPlant, Plant
+from hil.virtual_device import VirtualDevice
+
+
+def register(sub: Any) -> None:
+    p = sub.add_parser("device", help="serve the Python virtual device on a pty",
+                       description=__doc__)
+    dsub = p.add_subparsers(dest="device_command", metavar="ACTION", required=True)
+    s = dsub.add_parser("serve", help="serve the virtual device on a new pty pair")
+    s.add_argument("--plant", choices=("robot", "held"), default="robot",
+                   help="what stands behind it: the kinematic robot model, or held inputs")
+    s.add_argument("--terrain", default="flat", help="terrain for the robot model")
+    s.add_argument("--seed", type=int, default=1)
+    s.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
+    s.set_defaults(func=serve)
+
+
+def serve(args: argparse.Namespace) -> int:
+    plant: Plant
+    if args.plant == "held":
+        plant = HeldPlant()
+    else:
+        from hil.model.robot import RobotModel
+
+        try:
+            plant = RobotModel(terrain=args.terrain, seed=args.seed)
+        except (HilError, ValueError) as exc:
+            print(f"fourphase device serve: {exc}", file=sys.stderr)
+            return 2
+    device = VirtualDevice(plant)
+    path = device.serve_pty()
+    print(path, flush=True)
+    print(f"virtual device ({args.plant}) serving on {path}; Ctrl-C to stop", file=sys.stderr,
+          flush=True)
+    try:
+        end = None if args.duration is None else time.monotonic() + args.duration
+        while end is None or time.monotonic() < end:
+            time.sleep(0.1)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        device.close()
+    return 0

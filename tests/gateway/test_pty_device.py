@@ -1,0 +1,50 @@
+"""The virtual device served on a real pty by another process, opened like any serial port."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from collections.abc import Iterator
+
+import pytest
+import serial
+
+from firmware_proto.messages import State
+from gateway.client import DeviceClient
+from gateway.link import SerialLink
+
+pytestmark = pytest.mark.hil
+
+
+@pytest.fixture
+def served() -> Iterator[str]:
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "gateway.cli", "device", "serve", "--plant", "held",
+         "--duration", "20"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    assert proc.stdout is not None
+    path = proc.stdout.readline().strip()
+    try:
+        yield path
+    finally:
+        proc.terminate()
+        proc.wait(timeout=10)
+
+
+def test_a_served_pty_is_a_real_serial_port_that_speaks_the_protocol(served: str) -> None:
+    assert served.startswith("/dev/pts/")
+    port = serial.Serial(served, baudrate=1_000_000, timeout=0.05)
+    link = SerialLink(port, served)
+    caps = DeviceClient(link).hello(3)
+    assert caps.n_valves == 16
+    frame, _ = link.wait_for(lambda f: isinstance(f.msg, State), 1.0)
+    assert frame is not None
+    link.close()
+
+
+def test_fourphase_run_drives_a_served_pty(served: str, tmp_path: object) -> None:
+    out = subprocess.run(
+        [sys.executable, "-m", "gateway.cli", "run", "--port", served, "--duration", "1",
+         "--log", "none", "--quiet"], capture_output=True, text=True, timeout=60, check=False)
+    assert out.returncode == 0, out.stderr
+    assert "duration reached" in out.stdout
