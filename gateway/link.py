@@ -41,6 +41,10 @@ def register_url_handlers() -> None:
 
 def open_port(url: str, baudrate: int = DEFAULT_BAUD, timeout: float = 0.05) -> Any:
     """Open ``url`` with pyserial, turning its errors into one clear :class:`LinkError`."""
+    if url.startswith("can://"):
+        from gateway.can_link import open_can_port
+
+        return open_can_port(url, timeout)
     register_url_handlers()
     try:
         return serial.serial_for_url(url, baudrate=baudrate, timeout=timeout,

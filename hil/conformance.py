@@ -32,7 +32,8 @@ class Dut:
 
 
 def make_virtual_dut(transport: str = "pipe") -> Dut:
-    """The Python virtual device behind ``hilsim://`` (``pipe``) or a real pty (``pty``)."""
+    """The Python virtual device behind ``hilsim://`` (``pipe``), a real pty (``pty``), or a
+    python-can virtual CAN FD bus (``can``)."""
     plant = HeldPlant()
     device = VirtualDevice(plant)
     if transport == "pty":
@@ -42,8 +43,12 @@ def make_virtual_dut(transport: str = "pipe") -> Dut:
             device.close()
 
         return Dut("virtual-pty", url, plant, device.reset, close)
+    if transport == "can":
+        url = f"can://virtual/fourphase-dut{next(_names)}?node=1&fd=1"
+        device.serve_can(url)
+        return Dut("virtual-can", url, plant, device.reset, device.close)
     if transport != "pipe":
-        raise ValueError(f"transport must be 'pipe' or 'pty', got {transport!r}")
+        raise ValueError(f"transport must be 'pipe', 'pty' or 'can', got {transport!r}")
     name = f"dut{next(_names)}"
     url = register_device(name, device)
 

@@ -27,6 +27,8 @@ def register(sub: Any) -> None:
     s.add_argument("--terrain", default="flat", help="terrain for the robot model")
     s.add_argument("--seed", type=int, default=1)
     s.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
+    s.add_argument("--can", default=None, metavar="URL",
+                   help="serve on a CAN bus instead of a pty: can://INTERFACE/CHANNEL?node=1")
     s.set_defaults(func=serve)
 
 
@@ -43,7 +45,17 @@ def serve(args: argparse.Namespace) -> int:
             print(f"fourphase device serve: {exc}", file=sys.stderr)
             return 2
     device = VirtualDevice(plant)
-    path = device.serve_pty()
+    if args.can:
+        from gateway.exceptions import LinkError
+
+        try:
+            device.serve_can(args.can)
+        except LinkError as exc:
+            print(f"fourphase device serve: {exc}", file=sys.stderr)
+            return 2
+        path = args.can
+    else:
+        path = device.serve_pty()
     print(path, flush=True)
     print(f"virtual device ({args.plant}) serving on {path}; Ctrl-C to stop", file=sys.stderr,
           flush=True)

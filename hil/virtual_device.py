@@ -19,6 +19,7 @@ import threading
 import time
 import tty
 from collections.abc import Callable
+from typing import Any
 
 from firmware_proto.messages import ResetCause
 from hil.device_core import DeviceCore
@@ -129,6 +130,7 @@ class VirtualDevice:
         self._pty_slave: int | None = None
         self.pty_path: str | None = None
         self._write: Callable[[bytes], None] | None = None
+        self._stream_port: Any = None
 
     def now_us(self) -> int:
         """Device time: microseconds since this device was created."""
@@ -167,6 +169,22 @@ class VirtualDevice:
         self._start(self._run_pty)
         return self.pty_path
 
+    def serve_stream(self, port: Any) -> None:
+        """Start the device on any port-like object (``read``/``write``/``in_waiting``/
+        ``timeout``), e.g. the device side of :class:`gateway.can_link.CanStreamPort`."""
+        self._require_stopped()
+        self._write = port.write
+        self._stream_port = port
+        self._start(self._run_stream)
+
+    def serve_can(self, url: str) -> None:
+        """Serve the device on a python-can bus, as ``can://INTERFACE/CHANNEL?node=N``."""
+        from gateway.can_link import CanStreamPort, open_bus, parse_can_url
+
+        spec = parse_can_url(url)
+        self.serve_stream(CanStreamPort(open_bus(spec), node=spec.node, fd=spec.fd,
+                                        device_side=True))
+
     def _require_stopped(self) -> None:
         if self._thread is not None:
             raise HilError("virtual device is already running")
@@ -196,6 +214,24 @@ class VirtualDevice:
                 now = self.now_us()
                 out = self.core.feed(data, now) if data else self.core.poll(now)
             self._emit(out)
+
+    def _run_stream(self) -> None:
+        port = self._stream_port
+        while not self._stop.is_set():
+            port.timeout = self._timeout()
+            try:
+                data = port.read(1)
+                if data and port.in_waiting:
+                    data += port.read(port.in_waiting)
+            except OSError:
+                return
+            with self._lock:
+                now = self.now_us()
+                out = self.core.feed(data, now) if data else self.core.poll(now)
+            try:
+                self._emit(out)
+            except OSError:
+                return
 
     def _run_pty(self) -> None:
         master = self._pty_master
@@ -237,6 +273,10 @@ class VirtualDevice:
                 with contextlib.suppress(OSError):
                     os.close(fd)
         self._pty_master = self._pty_slave = None
+        if self._stream_port is not None:
+            with contextlib.suppress(Exception):
+                self._stream_port.close()
+            self._stream_port = None
         if self._from_device is not None:
             self._from_device.close()
 

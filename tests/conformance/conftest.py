@@ -25,6 +25,7 @@ def _simavr_available() -> str | None:
 TARGETS = [
     pytest.param("virtual", id="virtual"),
     pytest.param("virtual-pty", id="virtual-pty", marks=pytest.mark.hil),
+    pytest.param("virtual-can", id="virtual-can", marks=pytest.mark.hil),
     pytest.param("simavr", id="simavr", marks=[pytest.mark.hil, pytest.mark.simavr]),
 ]
 
@@ -36,6 +37,8 @@ def dut(request: pytest.FixtureRequest) -> Iterator[Dut]:
         d = make_virtual_dut("pipe")
     elif kind == "virtual-pty":
         d = make_virtual_dut("pty")
+    elif kind == "virtual-can":
+        d = make_virtual_dut("can")
     else:
         reason = _simavr_available()
         if reason is not None:
