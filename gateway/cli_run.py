@@ -135,13 +135,28 @@ def run(args: argparse.Namespace) -> int:
         print(f"fourphase run: {exc}", file=sys.stderr)
         code = 1
     finally:
+        plant_note = _simulated_robot_note(link, summary)
         link.close()
         if recorder is not None:
             recorder.close(summary.to_dict() if summary is not None else None)
     if summary is not None:
         summary.log = str(log_path) if log_path else None
         _print_summary(summary, tally)
+        if plant_note:
+            print(plant_note)
     return code
+
+
+def _simulated_robot_note(link: SerialLink, summary: RunSummary | None) -> str:
+    """What the simulated robot did, when the port is ``hilsim://`` with the robot model."""
+    device = getattr(link.port, "device", None)
+    plant = getattr(device, "plant", None)
+    distance = getattr(plant, "distance_m", None)
+    if distance is None or summary is None or summary.wall_s <= 0:
+        return ""
+    falls = getattr(plant, "falls", 0)
+    speed = 60.0 * float(distance) / summary.wall_s
+    return (f"  simulated robot: walked {distance:.2f} m ({speed:.1f} m/min), falls {falls}")
 
 
 def _robot_text(path: Path | None) -> str:
