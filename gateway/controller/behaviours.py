@@ -1,0 +1,266 @@
+"""The six leg behaviours of the four-phase walking strategy (thesis 3.5.2, tables 5.1-5.7).
+
+Each leg is one :class:`~gateway.controller.framework.Subsumption` with the behaviours
+Stand 1, Backward 2, Forward 4, Balance 8, LegDown 16, Protect 32; each suppresses every
+lower one (masks 0, 1, 3, 7, 15, 31).  Their actions are multi-stage cylinder programs whose
+outputs are 4-tuples of :class:`~firmware_proto.messages.Valve` for (α, β, γ, δ):
+
+==========  ===========  ==========================================  ======================
+behaviour   stage        cylinders                                   ends when (or timeout)
+==========  ===========  ==========================================  ======================
+Stand       lock         all locked                                  never (``stand``)
+Forward     prepare      α β δ extend full duty (a timed push)       its time (prepare)
+Forward     swing        α β contract full (lock at ``lift``), γ     swing >= d - tol
+                         full duty toward d
+Forward     finish       α β extend half, δ contract half to neutral foot contact closes
+Backward@k  push         γ half duty one unit back (d→c, c→b, b→a);  swing within tol of
+                         α β extend half while the foot is off        the target position
+Balance     level        α β extend (corner low) / contract (corner  the corner's tilt
+                         high) half duty, or hold when ambiguous     cleared
+LegDown     lower        α β extend full duty                        foot contact closes
+Protect     reset        every joint full duty to the safe posture   all within tolerance
+==========  ===========  ==========================================  ======================
+
+Triggers (thesis table 5.2) read a :class:`LegContext` the controller refreshes every tick.
+"CPP has fired" is latched per leg in ``owed`` until the leg has run the walking behaviour
+its phase asks for (so a Forward suppressed by Balance resumes afterwards, as thesis 5.2.3
+describes); ``owed`` is cleared when that behaviour's program ends in the same cycle.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+from firmware_proto.messages import Valve, ValveMode
+from gateway.controller.framework import Action, Behaviour, Executor, Program, Stage, Subsumption
+from gateway.robot import LegDescription, RobotDescription
+
+__all__ = [
+    "BACKWARD",
+    "BALANCE",
+    "BEHAVIOUR_NAMES",
+    "FORWARD",
+    "LEGDOWN",
+    "PROTECT",
+    "STAND",
+    "LegContext",
+    "build_leg",
+]
+
+STAND, BACKWARD, FORWARD, BALANCE, LEGDOWN, PROTECT = 1, 2, 4, 8, 16, 32
+BEHAVIOUR_NAMES: dict[int, str] = {
+    STAND: "Stand",
+    BACKWARD: "Backward",
+    FORWARD: "Forward",
+    BALANCE: "Balance",
+    LEGDOWN: "LegDown",
+    PROTECT: "Protect",
+}
+#: Table 6.1 codes (Backward's code is its phase 1..3, set per program).
+CODE_FORWARD, CODE_STAND, CODE_BALANCE, CODE_LEGDOWN, CODE_PROTECT = 4, 5, 6, 7, 8
+
+Out = tuple[Valve, Valve, Valve, Valve]  #: (α, β, γ, δ)
+
+
+class LegContext:
+    """The snapshot one leg's behaviours see; refreshed in place every tick (no allocation)."""
+
+    __slots__ = (
+        "a",
+        "b",
+        "completed",
+        "corner",
+        "cycle",
+        "d",
+        "foot",
+        "g",
+        "owed",
+        "p",
+        "phase",
+        "protect",
+        "started_cycle",
+        "tilt",
+    )
+
+    def __init__(self) -> None:
+        self.phase = 0  #: this leg's digit of the current PSS
+        self.owed = False  #: the CPP fired and the phase's walking behaviour has not run yet
+        self.cycle = 0  #: number of CPP firings so far
+        self.started_cycle = -1  #: cycle in which the running walking behaviour started
+        self.completed = False  #: the scheduled walking behaviour's program ended this cycle
+        self.foot = False  #: foot contact closed
+        self.tilt = False  #: any tilt switch closed
+        self.corner = 0  #: +1 this leg's corner is low, -1 high, 0 level / ambiguous
+        self.protect = False  #: the robot is losing control (T6)
+        self.a = 0.0  #: α stroke fraction
+        self.b = 0.0  #: β stroke fraction
+        self.g = 0.0  #: γ stroke fraction
+        self.d = 0.0  #: δ stroke fraction
+        self.p = 0.0  #: swing position (0 = a, 1 = d)
+
+
+def _valve(mode: ValveMode, duty: int) -> Valve:
+    return Valve(mode, duty)
+
+
+def build_leg(robot: RobotDescription, leg: LegDescription) -> Subsumption[LegContext, Out]:
+    """The Subsumption object of one leg, with its six behaviours and their programs."""
+    gait, tmo, duty = robot.gait, robot.timeouts, robot.duty
+    tk = robot.ticks
+    tol = gait.tolerance
+    L = _valve(ValveMode.LOCK, 0)
+    EF, CF = _valve(ValveMode.EXTEND, duty.full), _valve(ValveMode.CONTRACT, duty.full)
+    EH, CH = _valve(ValveMode.EXTEND, duty.half), _valve(ValveMode.CONTRACT, duty.half)
+    # γ: swinging forward is extending for a front leg, contracting for a back leg.
+    fwd_full, fwd_half, back_half = (EF, EH, CH) if leg.front else (CF, CH, EH)
+    lock4: Out = (L, L, L, L)
+
+    # ---- Stand
+    stand: Program[LegContext, Out] = Program(
+        "Stand", (Stage("lock", lambda c: lock4, None, tk(tmo.stand)),), CODE_STAND
+    )
+
+    # ---- Forward: prepare / swing / finish
+    lift = gait.lift
+    d_reached = gait.d - tol
+    delta_hi = gait.delta_neutral + tol
+    prepare_out: Out = (EF, EF, L, EF)
+
+    def swing_out(c: LegContext) -> Out:
+        return (CF if c.a > lift else L, CF if c.b > lift else L, fwd_full, L)
+
+    def finish_out(c: LegContext) -> Out:
+        return (EH, EH, L, CH if c.d > delta_hi else L)
+
+    forward = Program(
+        "Forward",
+        (
+            Stage("prepare", lambda c: prepare_out, None, tk(tmo.forward_prepare)),
+            Stage("swing", swing_out, lambda c: c.p >= d_reached, tk(tmo.forward_swing)),
+            Stage("finish", finish_out, lambda c: c.foot, tk(tmo.forward_finish)),
+        ),
+        CODE_FORWARD,
+    )
+
+    # ---- Backward@phase: one unit back, target c (phase 3), b (phase 2), a (phase 1)
+    def backward(phase: int, target: float) -> Program[LegContext, Out]:
+        lo, hi = target - tol, target + tol
+
+        def out(c: LegContext) -> Out:
+            p = c.p
+            g = back_half if p > hi else fwd_half if p < lo else L
+            if c.foot:
+                return (L, L, g, L)
+            return (EH, EH, g, L)
+
+        def done(c: LegContext) -> bool:
+            return lo <= c.p <= hi
+
+        return Program(f"Backward@{phase}", (Stage("push", out, done, tk(tmo.backward)),), phase)
+
+    backward_programs = (
+        backward(1, gait.a),
+        backward(1, gait.a),  # index 0 is never selected (phase 0 triggers Forward)
+        backward(2, gait.b),
+        backward(3, gait.c),
+    )
+
+    # ---- Balance: extend / hold / contract by the sign of the corner's tilt
+    def balance(
+        name: str, out: Out, done: Callable[[LegContext], bool]
+    ) -> Program[LegContext, Out]:
+        return Program(name, (Stage("level", lambda c: out, done, tk(tmo.balance)),), CODE_BALANCE)
+
+    balance_programs = (
+        balance("Balance-contract", (CH, CH, L, L), lambda c: c.corner >= 0),
+        balance("Balance-hold", lock4, lambda c: not c.tilt or c.corner != 0),
+        balance("Balance-extend", (EH, EH, L, L), lambda c: c.corner <= 0),
+    )
+
+    # ---- LegDown
+    legdown_out: Out = (EF, EF, L, L)
+    legdown: Program[LegContext, Out] = Program(
+        "LegDown",
+        (Stage("lower", lambda c: legdown_out, lambda c: c.foot, tk(tmo.legdown)),),
+        CODE_LEGDOWN,
+    )
+
+    # ---- Protect: every joint to the safe posture
+    st_lo, st_hi = gait.stance - tol, gait.stance + tol
+    g_safe = leg.swing_to_gamma(gait.safe_swing)
+    g_lo, g_hi = g_safe - tol, g_safe + tol
+    d_lo, d_hi = gait.delta_neutral - tol, gait.delta_neutral + tol
+
+    def protect_out(c: LegContext) -> Out:
+        return (
+            EF if c.a < st_lo else CF if c.a > st_hi else L,
+            EF if c.b < st_lo else CF if c.b > st_hi else L,
+            EF if c.g < g_lo else CF if c.g > g_hi else L,
+            EF if c.d < d_lo else CF if c.d > d_hi else L,
+        )
+
+    def protect_done(c: LegContext) -> bool:
+        return (
+            st_lo <= c.a <= st_hi
+            and st_lo <= c.b <= st_hi
+            and g_lo <= c.g <= g_hi
+            and d_lo <= c.d <= d_hi
+        )
+
+    protect = Program(
+        "Protect", (Stage("reset", protect_out, protect_done, tk(tmo.protect)),), CODE_PROTECT
+    )
+
+    # ---- hooks: the walking behaviours settle the CPP's "fired" latch of their cycle
+    def walk_start(c: LegContext) -> None:
+        c.started_cycle = c.cycle
+
+    def walk_finish(c: LegContext, timed_out: bool) -> None:
+        # ended (by its conditions or a timeout) in the cycle that scheduled it
+        if c.started_cycle == c.cycle:
+            c.owed = False
+            c.completed = True
+
+    behaviours = (
+        Behaviour("Stand", STAND, 0, lambda c: True, Action(stand)),
+        Behaviour(
+            "Backward",
+            BACKWARD,
+            STAND,
+            lambda c: c.owed and c.phase != 0,
+            Action(backward_programs, lambda c: c.phase),
+            walk_start,
+            walk_finish,
+        ),
+        Behaviour(
+            "Forward",
+            FORWARD,
+            STAND | BACKWARD,
+            lambda c: c.owed and c.phase == 0,
+            Action(forward),
+            walk_start,
+            walk_finish,
+        ),
+        Behaviour(
+            "Balance",
+            BALANCE,
+            STAND | BACKWARD | FORWARD,
+            lambda c: c.tilt and c.foot,
+            Action(balance_programs, lambda c: c.corner + 1),
+        ),
+        Behaviour(
+            "LegDown",
+            LEGDOWN,
+            STAND | BACKWARD | FORWARD | BALANCE,
+            lambda c: c.tilt and not c.foot,
+            Action(legdown),
+        ),
+        Behaviour(
+            "Protect",
+            PROTECT,
+            STAND | BACKWARD | FORWARD | BALANCE | LEGDOWN,
+            lambda c: c.protect,
+            Action(protect),
+        ),
+    )
+    return Subsumption(leg.name, behaviours, Executor(lock4))

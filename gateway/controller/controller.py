@@ -1,0 +1,328 @@
+"""The controller: four parallel Subsumption objects, the CPP and the learner, one pure step.
+
+``Controller(robot).step(state) -> StepResult`` maps one STATE sample (anything with
+``sample_seq``, ``t_us``, ``adc`` and ``di``) to the 16-channel valve command and an
+:class:`~gateway.controller.observation.Observation`.  No I/O, clocks or threads: time is the
+tick count derived from ``sample_seq`` (a jump of k means k ticks passed), so the same states
+and seed always give the same commands and observations.
+
+Per tick, in this order: derive the tick; read the tilt switches (Protect's "not recovered"
+timer included); let the CPP fire if the WCI has elapsed — at a firing the cycle just walked
+is judged IW / NIW, the learner (if on) makes its Sarsa step and picks the next WCI, and each
+leg gets its new phase with the "fired" latch set; refresh each leg's context from the pots
+and switches; step the four Subsumption objects LF, RF, LB, RB against that snapshot;
+assemble the command; count behaviour codes.
+
+A cycle (between two firings) is **IW** when no leg activated Balance, LegDown or Protect in
+it, every leg's walking behaviour scheduled by that cycle's PSS ran to its end within the
+cycle, and the cycle's walking quality reached ``learner.iw_quality`` (Stand waiting for the
+CPP counts against it, as in the thesis's P).  Otherwise **NIW**.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+from firmware_proto.messages import Valve, ValveMode
+from gateway.controller.behaviours import LegContext, Out, build_leg
+from gateway.controller.cpp import CentralPatternProducer
+from gateway.controller.framework import Program, Subsumption
+from gateway.controller.learner import IW, NIW, STATE_NAMES, SarsaLearner
+from gateway.controller.observation import LegObservation, Observation
+from gateway.exceptions import ControllerError
+from gateway.robot import N_VALVES, RobotDescription
+
+__all__ = ["Controller", "SensorState", "StepResult"]
+
+_SEQ_MOD = 1 << 32
+
+
+class SensorState(Protocol):
+    """What :meth:`Controller.step` reads (``firmware_proto.messages.State`` has it)."""
+
+    @property
+    def sample_seq(self) -> int: ...
+    @property
+    def t_us(self) -> int: ...
+    @property
+    def adc(self) -> tuple[int, ...]: ...
+    @property
+    def di(self) -> int: ...
+
+
+@dataclass(frozen=True, slots=True)
+class StepResult:
+    command: tuple[Valve, ...]  #: 16 channels, index = valve channel
+    observation: Observation
+
+
+class _LegIO:
+    """Precomputed channel numbers and calibration of one leg (hot-path constants)."""
+
+    __slots__ = ("adc", "foot", "high", "low", "name", "p0", "p1", "valves", "x_min", "x_scale")
+
+    def __init__(self, robot: RobotDescription, i: int) -> None:
+        leg = robot.legs[i]
+        self.name = leg.name
+        cyl = leg.cylinders
+        self.adc = tuple(c.adc for c in cyl)
+        self.x_min = tuple(float(c.raw_min) for c in cyl)
+        self.x_scale = tuple(1.0 / (c.raw_max - c.raw_min) for c in cyl)
+        self.valves = tuple(c.valve for c in cyl)
+        self.foot = 1 << leg.foot_di
+        # swing position p = p0 + p1 * (γ stroke), the linear form of leg.gamma_to_swing
+        self.p0 = leg.gamma_to_swing(0.0)
+        self.p1 = leg.gamma_to_swing(1.0) - self.p0
+        # side flags are indexed 0 front, 1 back, 2 left, 3 right
+        fb_low, fb_high = (0, 1) if leg.front else (1, 0)
+        lr_low, lr_high = (2, 3) if leg.side == "left" else (3, 2)
+        self.low = (fb_low, lr_low)
+        self.high = (fb_high, lr_high)
+
+
+class Controller:
+    """The walking controller of the thesis robot.
+
+    Parameters
+    ----------
+    robot
+        The robot description.
+    wci_ms
+        The walking cycle interval when not learning (default: ``robot.cpp.wci_ms``).
+    learn
+        Run the Sarsa learner (default: ``robot.learner.enabled``).  While learning the
+        learner picks every interval and ``wci_ms`` is not used.
+    seed
+        The learner's RNG seed (default: ``robot.learner.seed``).
+    """
+
+    def __init__(
+        self,
+        robot: RobotDescription,
+        *,
+        wci_ms: int | None = None,
+        learn: bool | None = None,
+        seed: int | None = None,
+    ) -> None:
+        self.robot = robot
+        self.learning = robot.learner.enabled if learn is None else bool(learn)
+        self.fixed_wci_ms = robot.cpp.wci_ms if wci_ms is None else int(wci_ms)
+        if self.fixed_wci_ms < 1:
+            raise ControllerError(f"wci_ms = {wci_ms}: the interval must be at least 1 ms")
+        self.learner = SarsaLearner(robot.learner, seed=seed)
+        self.cpp = CentralPatternProducer(robot.cpp.initial_pss)
+        self.legs: tuple[Subsumption[LegContext, Out], ...] = tuple(
+            build_leg(robot, leg) for leg in robot.legs
+        )
+        self.contexts: tuple[LegContext, ...] = ()
+        self._io = tuple(_LegIO(robot, i) for i in range(len(robot.legs)))
+        inp = robot.inputs
+        self._side_masks = (
+            (1 << inp.tilt_front_5) | (1 << inp.tilt_front_10),
+            (1 << inp.tilt_back_5) | (1 << inp.tilt_back_10),
+            (1 << inp.tilt_left_5) | (1 << inp.tilt_left_10),
+            (1 << inp.tilt_right_5) | (1 << inp.tilt_right_10),
+        )
+        self._tilt_any = sum(self._side_masks)
+        self._tilt_10 = (
+            (1 << inp.tilt_front_10)
+            | (1 << inp.tilt_back_10)
+            | (1 << inp.tilt_left_10)
+            | (1 << inp.tilt_right_10)
+        )
+        self._recover_ticks = robot.ticks(robot.timeouts.recover)
+        self._lock = Valve(ValveMode.LOCK, 0)
+        self._n_adc = 1 + max(a for io in self._io for a in io.adc)
+        self.reset()
+
+    # ------------------------------------------------------------------ state
+    def reset(self) -> None:
+        """Back to the state before the first sample (learner, CPP, legs, counters)."""
+        self.learner.reset()
+        self.cpp.reset()
+        for sub in self.legs:
+            sub.reset()
+        self.contexts = tuple(LegContext() for _ in self.legs)
+        self._last_seq: int | None = None
+        self.tick = -1  #: controller time in ticks (0 at the first sample)
+        self._tilt_since = -1
+        self._wci_ms = self.learner.wci_ms if self.learning else self.fixed_wci_ms
+        self._cmd: list[Valve] = [self._lock] * N_VALVES
+        self._obs_cache: tuple[dict[tuple[object, ...], LegObservation], ...] = tuple(
+            {} for _ in self.legs
+        )
+        self.counts = [0] * 9  #: leg-ticks per table 6.1 code (index = code)
+        self._cycle_walk = 0
+        self._cycle_total = 0
+        self._cycle_assist = False
+        self._cycles = 0
+        self.cycle_states: list[int] = []  #: IW / NIW of every completed cycle
+        self._state_name: str | None = None
+        self._reward: int | None = None
+
+    @property
+    def wci_ms(self) -> int:
+        """The walking cycle interval in force (ms)."""
+        return self._wci_ms
+
+    @property
+    def walking_quality(self) -> float:
+        """P over every step so far (0.0 before the first step)."""
+        c = self.counts
+        total = sum(c)
+        return (c[1] + c[2] + c[3] + c[4]) / total if total else 0.0
+
+    # ------------------------------------------------------------------ learning
+    def _judge_cycle(self) -> int:
+        ok = (
+            not self._cycle_assist
+            and all(c.completed for c in self.contexts)
+            and self._cycle_total > 0
+            and self._cycle_walk >= self.robot.learner.iw_quality * self._cycle_total
+        )
+        return IW if ok else NIW
+
+    def _on_fire(self, now: int) -> bool:
+        """The CPP fired at ``now``: judge the cycle, learn, schedule. True if Q changed."""
+        q_changed = False
+        if self._cycles > 0:
+            state = self._judge_cycle()
+            self.cycle_states.append(state)
+            self._state_name = STATE_NAMES[state]
+            self._reward = 1 if state == IW else -1
+            if self.learning:
+                q_changed = not self.learner.frozen
+                self.learner.learn(state)
+                self._wci_ms = self.learner.wci_ms
+        elif self.learning:
+            q_changed = True  # publish the initial table with the first firing
+        self._cycles += 1
+        self._cycle_walk = self._cycle_total = 0
+        self._cycle_assist = False
+        self.cpp.schedule(now, self.robot.ticks(self._wci_ms))
+        phases = self.cpp.phases
+        for i, ctx in enumerate(self.contexts):
+            ctx.phase = phases[i]
+            ctx.owed = True
+            ctx.completed = False
+            ctx.cycle += 1
+        return q_changed
+
+    # ------------------------------------------------------------------ the step
+    def step(self, state: SensorState) -> StepResult:
+        """Answer one STATE sample with the command and the observation."""
+        seq = state.sample_seq
+        last = self._last_seq
+        if last is None:
+            now = 0
+        else:
+            jump = (seq - last) % _SEQ_MOD
+            if jump == 0 or jump >= _SEQ_MOD // 2:
+                raise ControllerError(
+                    f"sample_seq {seq} after {last}: samples must move forward"
+                    " (call reset() after a device restart)"
+                )
+            now = self.tick + jump
+        adc = state.adc
+        if len(adc) < self._n_adc:
+            raise ControllerError(f"state has {len(adc)} A/D values, need {self._n_adc}")
+        di = state.di
+        self._last_seq = seq
+        self.tick = now
+
+        # ---- tilt switches, Protect's trigger
+        m = self._side_masks
+        sides = (di & m[0] != 0, di & m[1] != 0, di & m[2] != 0, di & m[3] != 0)
+        tilt = (di & self._tilt_any) != 0
+        if tilt:
+            if self._tilt_since < 0:
+                self._tilt_since = now
+            protect = (di & self._tilt_10) != 0 or now - self._tilt_since >= self._recover_ticks
+        else:
+            self._tilt_since = -1
+            protect = False
+
+        # ---- CPP and learner
+        fired = self.cpp.tick(now)
+        q_changed = self._on_fire(now) if fired else False
+
+        # ---- the four Subsumption objects
+        cmd = self._cmd
+        obs_legs = []
+        walk = 0
+        assist = False
+        counts = self.counts
+        for sub, ctx, io, cache in zip(
+            self.legs, self.contexts, self._io, self._obs_cache, strict=True
+        ):
+            ai, xm, xs = io.adc, io.x_min, io.x_scale
+            a = (adc[ai[0]] - xm[0]) * xs[0]
+            b = (adc[ai[1]] - xm[1]) * xs[1]
+            g = (adc[ai[2]] - xm[2]) * xs[2]
+            d = (adc[ai[3]] - xm[3]) * xs[3]
+            ctx.a = 0.0 if a < 0.0 else 1.0 if a > 1.0 else a
+            ctx.b = 0.0 if b < 0.0 else 1.0 if b > 1.0 else b
+            ctx.g = g = 0.0 if g < 0.0 else 1.0 if g > 1.0 else g
+            ctx.d = 0.0 if d < 0.0 else 1.0 if d > 1.0 else d
+            ctx.p = io.p0 + io.p1 * g
+            ctx.foot = (di & io.foot) != 0
+            ctx.tilt = tilt
+            lo, hi = io.low, io.high
+            score = sides[lo[0]] + sides[lo[1]] - sides[hi[0]] - sides[hi[1]]
+            ctx.corner = 1 if score > 0 else -1 if score < 0 else 0
+            ctx.protect = protect
+
+            out = sub.step(ctx, now)
+            v = io.valves
+            cmd[v[0]], cmd[v[1]], cmd[v[2]], cmd[v[3]] = out
+
+            active = sub.active
+            ex = sub.executor
+            prog = ex.program
+            key = (active, prog, ex.index, ctx.phase, sub.fired)
+            lo_obs = cache.get(key)
+            if lo_obs is None:
+                lo_obs = cache[key] = self._leg_observation(io.name, sub, prog, ctx.phase)
+            obs_legs.append(lo_obs)
+            code = lo_obs.code
+            counts[code] += 1
+            if 1 <= code <= 4:
+                walk += 1
+            elif code >= 6:
+                assist = True
+        self._cycle_walk += walk
+        self._cycle_total += 4
+        if assist:
+            self._cycle_assist = True
+
+        learning = self.learning
+        lrn = self.learner
+        obs = Observation(
+            now,
+            seq,
+            tuple(obs_legs),
+            fired,
+            self.cpp.pss,
+            self._wci_ms,
+            self._state_name,
+            lrn.action if learning else None,
+            self._reward,
+            tuple(tuple(row) for row in lrn.q.tolist()) if q_changed else None,
+        )
+        return StepResult(tuple(cmd), obs)
+
+    @staticmethod
+    def _leg_observation(
+        name: str,
+        sub: Subsumption[LegContext, Out],
+        prog: Program[LegContext, Out] | None,
+        phase: int,
+    ) -> LegObservation:
+        active = sub.active
+        if active is None or prog is None:
+            return LegObservation(name, "", 0, phase, 0, sub.fired, "", -1)
+        idx = sub.executor.index
+        return LegObservation(
+            name, active.name, active.id, phase, prog.tag, sub.fired, prog.stages[idx].name, idx
+        )
