@@ -15,11 +15,11 @@ names: ``virtual``, ``socketcan``, ``pcan``, ...).
 from __future__ import annotations
 
 import threading
-import time
 import urllib.parse
 from dataclasses import dataclass
 from typing import Any
 
+from gateway.bytequeue import ByteQueue
 from gateway.exceptions import LinkError
 
 HOST_TO_DEVICE = 0x100
@@ -103,8 +103,7 @@ class CanStreamPort:
         self.rx_id = (HOST_TO_DEVICE if device_side else DEVICE_TO_HOST) + node
         self.timeout = timeout
         self.portstr = f"can node {node}"
-        self._buf = bytearray()
-        self._cond = threading.Condition()
+        self._rx = ByteQueue()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._rx_loop, name="can-rx", daemon=True)
         self._thread.start()
@@ -117,9 +116,7 @@ class CanStreamPort:
                 return
             if msg is None or msg.arbitration_id != self.rx_id or msg.is_error_frame:
                 continue
-            with self._cond:
-                self._buf += bytes(msg.data)
-                self._cond.notify_all()
+            self._rx.write(bytes(msg.data))
 
     def write(self, data: bytes) -> int:
         import can
@@ -135,29 +132,17 @@ class CanStreamPort:
 
     @property
     def in_waiting(self) -> int:
-        with self._cond:
-            return len(self._buf)
+        return len(self._rx)
 
     def read(self, size: int = 1) -> bytes:
-        deadline = None if self.timeout is None else time.monotonic() + self.timeout
-        with self._cond:
-            while len(self._buf) < size and not self._stop.is_set():
-                remaining = None if deadline is None else deadline - time.monotonic()
-                if remaining is not None and remaining <= 0:
-                    break
-                self._cond.wait(remaining)
-            out = bytes(self._buf[:size])
-            del self._buf[:size]
-            return out
+        return self._rx.read(size, self.timeout)
 
     def reset_input_buffer(self) -> None:
-        with self._cond:
-            self._buf.clear()
+        self._rx.clear()
 
     def close(self) -> None:
         self._stop.set()
-        with self._cond:
-            self._cond.notify_all()
+        self._rx.close()
         self._thread.join(timeout=1.0)
         self.bus.shutdown()
 

@@ -71,6 +71,9 @@ def validate_config(cfg: Config, max_rate_hz: int = MAX_RATE_HZ) -> str | None:
 
 @dataclass
 class _Counters:
+    """COUNTERS as mutable ints; built by keyword, so a name that drifts from
+    :class:`Counters` fails at once."""
+
     frames_rx: int = 0
     frames_tx: int = 0
     crc_errors: int = 0
@@ -83,7 +86,7 @@ class _Counters:
     worst_loop_us: int = 0
 
     def message(self) -> Counters:
-        return Counters(*(min(v, U32) for v in vars(self).values()))
+        return Counters(**{k: min(v, U32) for k, v in vars(self).items()})
 
 
 class DeviceCore:
@@ -137,6 +140,7 @@ class DeviceCore:
 
     def reset(self, now_us: int, cause: ResetCause = ResetCause.EXTERNAL) -> None:
         """A hardware reset: everything volatile is lost, the boot count goes up."""
+        self._advance_plant(now_us)  # the plant ran under the old outputs until the reset
         self.boot_count += 1
         self._boot(cause, now_us)
 
@@ -154,12 +158,17 @@ class DeviceCore:
         self.latched = latched
 
     def _drive_plant(self, t_us: int) -> None:
+        """The outputs changed at ``t_us``: integrate up to then under the old drive, then
+        hand the plant the new drive (a zero-length advance), in force from ``t_us`` on."""
+        if hasattr(self, "_drive"):
+            self._advance_plant(t_us)
         drive = []
         for v in self.outputs:
             d = v.duty / 100.0
             drive.append(d if v.mode == ValveMode.EXTEND else -d if v.mode == ValveMode.CONTRACT
                          else 0.0)
         self._drive = tuple(drive)
+        self.plant.advance(max(self.now_us, t_us), self._drive)
 
     # ------------------------------------------------------------------ I/O
     def _send(self, msg: Message) -> bytes:

@@ -22,6 +22,7 @@ from collections.abc import Callable
 from typing import Any
 
 from firmware_proto.messages import ResetCause
+from gateway.bytequeue import ByteQueue
 from hil.device_core import DeviceCore
 from hil.exceptions import HilError
 from hil.plant import HeldPlant, Plant
@@ -31,60 +32,10 @@ def _now_us() -> int:
     return time.monotonic_ns() // 1000
 
 
-class _Pipe:
-    """One direction of an in-process byte stream with blocking, timed reads."""
-
-    def __init__(self) -> None:
-        self._buf = bytearray()
-        self._cond = threading.Condition()
-        self.closed = False
-
-    def write(self, data: bytes) -> None:
-        with self._cond:
-            self._buf += data
-            self._cond.notify_all()
-
-    def read(self, size: int, timeout: float | None) -> bytes:
-        deadline = None if timeout is None else time.monotonic() + timeout
-        with self._cond:
-            while len(self._buf) < size and not self.closed:
-                remaining = None if deadline is None else deadline - time.monotonic()
-                if remaining is not None and remaining <= 0:
-                    break
-                self._cond.wait(remaining)
-            out = bytes(self._buf[:size])
-            del self._buf[:size]
-            return out
-
-    def read_available(self) -> bytes:
-        with self._cond:
-            out = bytes(self._buf)
-            self._buf.clear()
-            return out
-
-    def wait(self, timeout: float) -> None:
-        with self._cond:
-            if not self._buf and not self.closed:
-                self._cond.wait(timeout)
-
-    def __len__(self) -> int:
-        with self._cond:
-            return len(self._buf)
-
-    def clear(self) -> None:
-        with self._cond:
-            self._buf.clear()
-
-    def close(self) -> None:
-        with self._cond:
-            self.closed = True
-            self._cond.notify_all()
-
-
 class PipeEnd:
     """The host's end of an in-process link: what the ``hilsim://`` port reads and writes."""
 
-    def __init__(self, to_device: _Pipe, from_device: _Pipe) -> None:
+    def __init__(self, to_device: ByteQueue, from_device: ByteQueue) -> None:
         self._tx = to_device
         self._rx = from_device
 
@@ -124,8 +75,8 @@ class VirtualDevice:
         self.core = DeviceCore(self.plant, boot_count=boot_count)
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
-        self._to_device: _Pipe | None = None
-        self._from_device: _Pipe | None = None
+        self._to_device: ByteQueue | None = None
+        self._from_device: ByteQueue | None = None
         self._pty_master: int | None = None
         self._pty_slave: int | None = None
         self.pty_path: str | None = None
@@ -140,7 +91,7 @@ class VirtualDevice:
     def open_pipe(self) -> PipeEnd:
         """Start the device on an in-process pipe and return the host's end of it."""
         self._require_stopped()
-        self._to_device, self._from_device = _Pipe(), _Pipe()
+        self._to_device, self._from_device = ByteQueue(), ByteQueue()
         from_device = self._from_device
         self._write = from_device.write
         self._start(self._run_pipe)
@@ -204,25 +155,15 @@ class VirtualDevice:
         if data and self._write is not None:
             self._write(data)
 
-    def _run_pipe(self) -> None:
-        assert self._to_device is not None
-        pipe = self._to_device
-        while not self._stop.is_set() and not pipe.closed:
-            pipe.wait(self._timeout())
-            data = pipe.read_available()
-            with self._lock:
-                now = self.now_us()
-                out = self.core.feed(data, now) if data else self.core.poll(now)
-            self._emit(out)
+    def _serve(self, read: Callable[[float], bytes]) -> None:
+        """The device loop: wait for host bytes or the next deadline, feed or poll, emit.
 
-    def _run_stream(self) -> None:
-        port = self._stream_port
+        ``read(timeout)`` returns what the host sent (possibly nothing) and raises
+        :class:`OSError` when the transport is gone, which ends the loop.
+        """
         while not self._stop.is_set():
-            port.timeout = self._timeout()
             try:
-                data = port.read(1)
-                if data and port.in_waiting:
-                    data += port.read(port.in_waiting)
+                data = read(self._timeout())
             except OSError:
                 return
             with self._lock:
@@ -232,28 +173,42 @@ class VirtualDevice:
                 self._emit(out)
             except OSError:
                 return
+
+    def _run_pipe(self) -> None:
+        pipe = self._to_device
+        assert pipe is not None
+
+        def read(timeout: float) -> bytes:
+            if pipe.closed:
+                raise OSError("pipe closed")
+            return pipe.read_available(timeout)
+
+        self._serve(read)
+
+    def _run_stream(self) -> None:
+        port = self._stream_port
+
+        def read(timeout: float) -> bytes:
+            port.timeout = timeout
+            data: bytes = port.read(1)
+            if data and port.in_waiting:
+                data += port.read(port.in_waiting)
+            return data
+
+        self._serve(read)
 
     def _run_pty(self) -> None:
         master = self._pty_master
         assert master is not None
-        while not self._stop.is_set():
+
+        def read(timeout: float) -> bytes:
             try:
-                ready, _, _ = select.select([master], [], [], self._timeout())
-            except (OSError, ValueError):
-                return
-            data = b""
-            if ready:
-                try:
-                    data = os.read(master, 4096)
-                except OSError:
-                    data = b""
-            with self._lock:
-                now = self.now_us()
-                out = self.core.feed(data, now) if data else self.core.poll(now)
-            try:
-                self._emit(out)
-            except OSError:
-                return
+                ready, _, _ = select.select([master], [], [], timeout)
+            except ValueError as exc:
+                raise OSError(str(exc)) from exc
+            return os.read(master, 4096) if ready else b""
+
+        self._serve(read)
 
     # ------------------------------------------------------------------ control
     def reset(self, cause: ResetCause = ResetCause.EXTERNAL) -> None:

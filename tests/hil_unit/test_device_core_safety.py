@@ -132,7 +132,7 @@ class HostAgainstDevice(RuleBasedStateMachine):
     def outputs_are_safe_unless_armed(self) -> None:
         if self.core.state in (DeviceState.SAFE, DeviceState.CONFIGURED):
             assert all(v.mode == ValveMode.LOCK for v in self.core.outputs)
-            assert self.plant.drive == (0.0,) * 16 or self.core.now_us == 0
+            assert self.plant.drive == (0.0,) * 16, "the plant is still driven"
 
     @invariant()
     def the_watchdog_is_never_overdue(self) -> None:
