@@ -21,3 +21,11 @@ class ModelError(HilError, ValueError):
 
 class ClosedLoopError(HilError, RuntimeError):
     """The in-process closed loop cannot run (a bad option, a controller that misbehaves)."""
+
+
+class SimavrError(HilError, RuntimeError):
+    """The simavr board harness cannot be built, started or talked to."""
+
+
+class AnalysisError(HilError, ValueError):
+    """Behaviour codes or a series that cannot be analysed (wrong shape, too short, constant)."""

@@ -1,0 +1,418 @@
+"""The body on its feet: contact, height, pitch and roll, tipping, falls, progression.
+
+Quasi-static contact
+--------------------
+The body is a rigid plate carried by four legs whose lengths come from the cylinders.
+For leg ``i`` with its foot at horizontal offset ``(x_i, y_i)`` from the body origin and
+hanging ``e_i`` below the hip plane, the hip plane must pass at least ``r_i = h(foot) + e_i``
+above that point (``h`` the terrain height).  Gravity lowers the centre of gravity (COG) as
+far as the feet allow, so the resting hip plane is the lowest plane on or above all four
+points: the upper concave envelope of the points at the COG, i.e. the plane through the
+three feet whose triangle contains the COG and is highest there.  Those three feet carry
+the weight, in the proportions of the COG's barycentric coordinates; the fourth is free.
+A foot that lifts out of a triangle containing the COG makes the body rock onto another
+triangle - onto the lifted foot's corner if no other triangle contains the COG.
+
+Dynamics
+--------
+When the resting plane is *higher* than the body (a leg pushes), the body follows at
+once: the legs are stiff and the cylinder speed already limits the motion.  When it is
+*lower* (support taken away), the body tips like an inverted pendulum about the line of
+the feet still in contact: ``ρ'' = g/h · (ρ + d/h)`` with ``d`` the COG's horizontal distance
+beyond that line - slow at first, so a swing that ends quickly is caught, a slow one is
+not.  It stops where the resting plane is reached (the impact jolts the tilt switches).
+If no triangle of feet contains the COG at all, nothing can catch it; beyond
+``FALL_TILT_DEG`` of tilt a fall is counted and the robot is set back on its feet level
+(the operator rights it), keeping its leg posture.
+
+Progression
+-----------
+Feet in contact stay where they are on the ground, so the body moves by minus the mean
+body-frame displacement of the feet in contact, less a slip fraction that grows with speed
+(thesis 6.2.1: the faster, the more slippage) and with the uphill slope (feet slip back on
+an incline; the body runs ahead on a decline).  Yaw is not modelled (straight walking).
+"""
+
+from __future__ import annotations
+
+import math
+import random
+from collections.abc import Callable
+
+from hil.model.geometry import COG_HEIGHT_M
+
+__all__ = [
+    "CONTACT_TOL_M",
+    "FALL_TILT_DEG",
+    "Body",
+    "support_plane",
+]
+
+G = 9.81
+#: a foot this close to the resting plane touches the carpet pile (its switch is closed)
+CONTACT_TOL_M = 0.008
+BODY_TAU_S = 0.10  #: lag of the body velocity behind the stance feet's push
+FALL_TILT_DEG = 20.0  #: tilt beyond which the body cannot be caught (point of no return)
+SLIP_BASE = 0.05  #: fraction of the stance-foot travel lost to slip on flat carpet
+SLIP_PER_SPEED = 0.3  #: additional slip fraction per m/s of foot speed
+SLIP_PER_SLOPE = 1.5  #: additional slip per unit sin(uphill slope) (negative downhill)
+SLIP_NOISE = 0.04  #: spread (uniform ±) of the slip fraction, per step
+_EPS_BARY = -1e-9
+FREE_LEVER_M = 0.5  #: lever used when fewer than two feet touch: the body falls freely
+_TRIANGLES = ((0, 1, 2), (0, 1, 3), (0, 2, 3), (1, 2, 3))
+_FALL_TAN = math.tan(math.radians(FALL_TILT_DEG))
+
+
+def support_plane(
+    px: list[float], py: list[float], pr: list[float], cx: float, cy: float
+) -> tuple[float, float, float, int, float, float, float] | None:
+    """The resting plane of the body: the highest foot triangle containing the COG.
+
+    Parameters
+    ----------
+    px, py
+        Horizontal foot offsets from the body origin, shape (4,).
+    pr
+        Height the hip plane must clear above each foot's ground point, shape (4,).
+    cx, cy
+        Horizontal offset of the COG.
+
+    Returns
+    -------
+    tuple or None
+        ``(Z, A, B, tri, w1, w2, w3)``: the plane ``z = Z + A x + B y``, the index of the
+        triangle in ``((0,1,2), (0,1,3), (0,2,3), (1,2,3))`` and the barycentric weights of
+        the COG in it; None if no triangle contains the COG.
+    """
+    best = -1
+    best_z = 0.0
+    bw = (0.0, 0.0, 0.0)
+    for t, (i, j, k) in enumerate(_TRIANGLES):
+        x1 = px[i]
+        y1 = py[i]
+        ax = px[j] - x1
+        ay = py[j] - y1
+        bx = px[k] - x1
+        by = py[k] - y1
+        det = ax * by - bx * ay
+        if -1e-12 < det < 1e-12:
+            continue
+        qx = cx - x1
+        qy = cy - y1
+        l2 = (qx * by - bx * qy) / det
+        l3 = (ax * qy - qx * ay) / det
+        l1 = 1.0 - l2 - l3
+        if l1 < _EPS_BARY or l2 < _EPS_BARY or l3 < _EPS_BARY:
+            continue
+        zc = l1 * pr[i] + l2 * pr[j] + l3 * pr[k]
+        if best < 0 or zc > best_z:
+            best = t
+            best_z = zc
+            bw = (l1, l2, l3)
+    if best < 0:
+        return None
+    i, j, k = _TRIANGLES[best]
+    x1 = px[i]
+    y1 = py[i]
+    r1 = pr[i]
+    ax = px[j] - x1
+    ay = py[j] - y1
+    az = pr[j] - r1
+    bx = px[k] - x1
+    by = py[k] - y1
+    bz = pr[k] - r1
+    det = ax * by - bx * ay
+    a = (az * by - bz * ay) / det
+    b = (ax * bz - bx * az) / det
+    return (r1 - a * x1 - b * y1, a, b, best, bw[0], bw[1], bw[2])
+
+
+class Body:
+    """Pose, contacts, load shares, tipping state, progression and falls of the body.
+
+    ``z`` is the world height of the body origin (centre of the hip plane); ``a`` and
+    ``b`` are the slopes of the hip plane (``tan(pitch)``, nose up positive, and
+    ``tan(roll)``, left side up positive); ``x``, ``y`` the world position.
+    """
+
+    def __init__(
+        self,
+        height: Callable[[float, float], float],
+        slope_deg: float,
+        rng: random.Random,
+        plane: bool = False,
+    ) -> None:
+        self._height = height
+        #: a plane terrain's height is x · tan(slope): computed inline (hot path)
+        self._plane_tan = math.tan(math.radians(slope_deg)) if plane else None
+        self.slope_sin = math.sin(math.radians(slope_deg))
+        self._rng = rng
+        self.x = 0.0
+        self.y = 0.0
+        self.z = 0.6
+        self.a = 0.0
+        self.b = 0.0
+        self.vx = 0.0  #: body velocity (m/s) over the last step
+        self.vy = 0.0
+        self.tip_rate = 0.0  #: angular rate (rad/s) of an ongoing tip
+        self.tip_angle = 0.0  #: angle tipped since the tip began (rad)
+        self.impact = 0.0  #: angular rate (rad/s) at the last impact, decays (tilt switches)
+        self.impact_a = 0.0  #: direction of that impact: unit components in pitch / roll
+        self.impact_b = 0.0
+        self.falls = 0
+        self.supported = True
+        self.contact = [True, True, True, True]
+        self.share = [0.25, 0.25, 0.25, 0.25]  #: fraction of the weight on each foot
+        self._fx = [0.0, 0.0, 0.0, 0.0]
+        self._fy = [0.0, 0.0, 0.0, 0.0]
+        self._r = [0.0, 0.0, 0.0, 0.0]
+        self._prev: list[tuple[float, float]] | None = None
+
+    # ------------------------------------------------------------------ helpers
+    def _points(
+        self, feet: list[tuple[float, float, float]], cog: tuple[float, float]
+    ) -> tuple[float, float, float]:
+        """Fill foot offsets / clearances for the current tilt; return COG offset and h."""
+        a = self.a
+        b = self.b
+        height = self._height
+        x0 = self.x
+        y0 = self.y
+        fx = self._fx
+        fy = self._fy
+        r = self._r
+        e_sum = 0.0
+        tan = self._plane_tan
+        for i in range(4):
+            x, y, z = feet[i]
+            e = -z
+            e_sum += e
+            # A tilted rigid robot swings its feet (below the hips) the other way from
+            # its COG (above them): offsets to first order in the tilt.
+            px = x + e * a
+            py = y + e * b
+            fx[i] = px
+            fy[i] = py
+            if tan is None:
+                r[i] = height(x0 + px, y0 + py) + e
+            else:
+                r[i] = (x0 + px) * tan + e
+        cx = cog[0] - COG_HEIGHT_M * a
+        cy = cog[1] - COG_HEIGHT_M * b
+        return cx, cy, 0.25 * e_sum + COG_HEIGHT_M
+
+    def settle(self, feet: list[tuple[float, float, float]], cog: tuple[float, float]) -> None:
+        """Put the body straight into its resting pose (start of a run).
+
+        The tilt moves the feet's offsets, so the resting plane is iterated a few times.
+        """
+        sp = None
+        for _ in range(4):
+            cx, cy, _h = self._points(feet, cog)
+            sp = support_plane(self._fx, self._fy, self._r, cx, cy)
+            if sp is None:
+                self.a = 0.0
+                self.b = 0.0
+                self.z = max(self._r)
+                break
+            self.z, self.a, self.b = sp[0], sp[1], sp[2]
+        self.tip_rate = 0.0
+        self.tip_angle = 0.0
+        self.supported = sp is not None
+        self._contacts(sp)
+        self._prev = [(f[0], f[1]) for f in feet]
+
+    def _contacts(self, sp: tuple[float, float, float, int, float, float, float] | None) -> None:
+        z = self.z
+        a = self.a
+        b = self.b
+        fx = self._fx
+        fy = self._fy
+        r = self._r
+        n = 0
+        contact = self.contact
+        for i in range(4):
+            c = z + a * fx[i] + b * fy[i] - r[i] <= CONTACT_TOL_M
+            contact[i] = c
+            n += c
+        share = self.share
+        if sp is not None and self.supported:
+            share[0] = share[1] = share[2] = share[3] = 0.0
+            i, j, k = _TRIANGLES[sp[3]]
+            share[i] = sp[4]
+            share[j] = sp[5]
+            share[k] = sp[6]
+        else:
+            w = 1.0 / n if n else 0.0
+            for i in range(4):
+                share[i] = w if contact[i] else 0.0
+
+    # ------------------------------------------------------------------ step
+    def step(
+        self, feet: list[tuple[float, float, float]], cog: tuple[float, float], dt: float
+    ) -> None:
+        """Advance the body by ``dt`` s given the feet (body frame, level) and the COG.
+
+        Parameters
+        ----------
+        feet
+            ``(x, y, z)`` of each foot in the body frame, shape (4, 3), order LF RF LB RB.
+        cog
+            Horizontal COG position in the body frame ``(x, y)``.
+        dt
+            Time step (s).
+        """
+        if self._prev is None:
+            self.settle(feet, cog)
+            return
+        cx, cy, h = self._points(feet, cog)
+        fx = self._fx
+        fy = self._fy
+        r = self._r
+        sp = support_plane(fx, fy, r, cx, cy)
+        z = self.z
+        a = self.a
+        b = self.b
+        if sp is None:
+            # No triangle of feet contains the COG: tip over the hull edge toward the COG.
+            self.supported = False
+            mx = 0.25 * (fx[0] + fx[1] + fx[2] + fx[3])
+            my = 0.25 * (fy[0] + fy[1] + fy[2] + fy[3])
+            dx = cx - mx
+            dy = cy - my
+            dn = math.hypot(dx, dy) or 1.0
+            self.tip_rate += G / h * (self.tip_angle + 0.02) * dt
+            step = self.tip_rate * dt
+            self.tip_angle += step
+            self.a = a - step * dx / dn
+            self.b = b - step * dy / dn
+        else:
+            tz, ta, tb = sp[0], sp[1], sp[2]
+            pen = False
+            for i in range(4):
+                if z + a * fx[i] + b * fy[i] < r[i] - 1e-6:
+                    pen = True
+                    break
+            drop = (z + a * cx + b * cy) - (tz + ta * cx + tb * cy)
+            if pen or drop <= 1e-5:
+                # A leg pushes (or the body is at rest): it follows the feet at once.
+                if self.tip_rate > 0.0:
+                    self._impact(ta - a, tb - b)
+                self.z, self.a, self.b = tz, ta, tb
+                self.supported = True
+            else:
+                self.supported = False
+                lever = self._lever(cx, cy)
+                self.tip_rate += G / h * (self.tip_angle + lever / h) * dt
+                step = self.tip_rate * dt
+                dist = math.hypot(ta - a, tb - b) + drop / h
+                if step >= dist:
+                    self._impact(ta - a, tb - b)
+                    self.z, self.a, self.b = tz, ta, tb
+                    self.supported = True
+                else:
+                    f = step / dist
+                    self.tip_angle += step
+                    self.z = z + f * (tz - z)
+                    self.a = a + f * (ta - a)
+                    self.b = b + f * (tb - b)
+        if self.a * self.a + self.b * self.b > _FALL_TAN * _FALL_TAN:
+            self.falls += 1
+            self.impact = 0.0
+            self.settle_level(feet, cog)
+            sp = None
+        self._contacts(sp if self.supported else None)
+        self._progress(feet, dt)
+        if self.impact > 0.0:
+            self.impact *= max(0.0, 1.0 - dt / 0.06)
+
+    def settle_level(
+        self, feet: list[tuple[float, float, float]], cog: tuple[float, float]
+    ) -> None:
+        """Right the robot after a fall: level, on its longest leg, then let it settle."""
+        self.a = 0.0
+        self.b = 0.0
+        self._points(feet, cog)
+        self.z = max(self._r)
+        self.tip_rate = 0.0
+        self.tip_angle = 0.0
+        self.supported = False
+
+    def _impact(self, da: float, db: float) -> None:
+        n = math.hypot(da, db)
+        if n > 1e-9 and self.tip_rate > self.impact:
+            self.impact = self.tip_rate
+            self.impact_a = da / n
+            self.impact_b = db / n
+        self.tip_rate = 0.0
+        self.tip_angle = 0.0
+
+    def _lever(self, cx: float, cy: float) -> float:
+        """Horizontal distance of the COG beyond the line of the feet still in contact."""
+        z = self.z
+        a = self.a
+        b = self.b
+        fx = self._fx
+        fy = self._fy
+        r = self._r
+        idx = [i for i in range(4) if z + a * fx[i] + b * fy[i] - r[i] <= CONTACT_TOL_M]
+        if len(idx) < 2:
+            return FREE_LEVER_M
+        # Of the pairs of contact feet, the hinge is the one the COG lies farthest beyond.
+        best = 0.0
+        for m in range(len(idx)):
+            for n in range(m + 1, len(idx)):
+                i = idx[m]
+                j = idx[n]
+                ex = fx[j] - fx[i]
+                ey = fy[j] - fy[i]
+                ln = math.hypot(ex, ey)
+                if ln < 1e-9:
+                    continue
+                d = abs((cx - fx[i]) * ey - (cy - fy[i]) * ex) / ln
+                if d > best:
+                    best = d
+        return best if best > 0.005 else 0.005
+
+    def _progress(self, feet: list[tuple[float, float, float]], dt: float) -> None:
+        prev = self._prev
+        assert prev is not None
+        sx = 0.0
+        sy = 0.0
+        wsum = 0.0
+        contact = self.contact
+        share = self.share
+        for i in range(4):
+            x, y, _z = feet[i]
+            if contact[i]:
+                # A foot grips in proportion to the weight it carries; one merely touching
+                # (being unloaded or set down) slides instead of dragging the body along.
+                w = share[i] + 0.02
+                px, py = prev[i]
+                sx += w * (x - px)
+                sy += w * (y - py)
+                wsum += w
+            prev[i] = (x, y)
+        if wsum == 0.0 or dt <= 0.0:
+            return
+        n = wsum
+        mx = sx / n
+        my = sy / n
+        speed = math.hypot(mx, my) / dt
+        slip = (
+            SLIP_BASE
+            + SLIP_PER_SPEED * speed
+            + SLIP_PER_SLOPE * self.slope_sin
+            + SLIP_NOISE * (2.0 * self._rng.random() - 1.0)
+        )
+        keep = 1.0 - slip
+        keep = 0.0 if keep < 0.0 else 1.6 if keep > 1.6 else keep
+        # The body (16 kg on loose joints) follows the feet's push with a lag: its velocity
+        # relaxes toward the kinematic one; the difference is taken up by the joints / slip.
+        k = dt / BODY_TAU_S
+        if k > 1.0:
+            k = 1.0
+        self.vx += (-mx * keep / dt - self.vx) * k
+        self.vy += (-my * keep / dt - self.vy) * k
+        self.x += self.vx * dt
+        self.y += self.vy * dt

@@ -1,0 +1,138 @@
+"""``fourphase sim``: walk the simulated robot in process and print the summary.
+
+``fourphase sim [--terrain T] [--duration S] [--wci MS | --learn] [--seed N]
+[--log FILE.mcap] [--realtime]``
+
+``--log`` records the session (STATE, CMD and observation per tick, the run's summary)
+with :class:`gateway.recorder.SessionRecorder`; ``--realtime`` paces the loop to the
+wall clock (for watching it live); otherwise it runs as fast as it can.  With ``--learn``
+and no ``--duration``, it runs the thesis's 2000 learning steps.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from typing import Any
+
+from firmware_proto.messages import Cmd, DeviceState, State, StateFlags
+from gateway.controller import StepResult
+from gateway.exceptions import GatewayError
+from gateway.robot import load_robot
+from gateway.schemas import cmd_to_json, state_to_json
+from hil.closed_loop import SimState, run
+from hil.exceptions import HilError
+from hil.model.robot import RobotModel
+from hil.terrain import parse_terrain
+
+__all__ = ["main", "register"]
+
+
+def register(subparsers: Any) -> None:
+    """Add the ``sim`` sub-command to the ``fourphase`` parser."""
+    p = subparsers.add_parser(
+        "sim",
+        help="walk the simulated robot (kinematic stub) in process",
+        description="Walk the kinematic stub of the thesis robot under the controller.",
+    )
+    p.add_argument(
+        "--terrain",
+        default="flat",
+        help="flat | incline | decline | uneven | slope:DEG | obstacles:MM (default flat)",
+    )
+    p.add_argument("--duration", type=float, default=None, metavar="S",
+                   help="robot seconds to walk (default 60; with --learn: 2000 learning steps)")
+    mode = p.add_mutually_exclusive_group()
+    mode.add_argument("--wci", type=int, default=None, metavar="MS",
+                      help="fixed walking cycle interval in ms (default: the robot's, 500)")
+    mode.add_argument("--learn", action="store_true", help="let the Sarsa learner pick the WCI")
+    p.add_argument("--seed", type=int, default=0, help="seed of the model and the learner")
+    p.add_argument("--log", default=None, metavar="FILE.mcap", help="record the session")
+    p.add_argument("--realtime", action="store_true", help="pace the loop to the wall clock")
+    p.set_defaults(func=main)
+
+
+class _Pacer:
+    """Sleeps so that robot time does not run ahead of the wall clock."""
+
+    def __init__(self) -> None:
+        self._t0 = time.monotonic()
+
+    def __call__(self, state: SimState, res: StepResult, model: RobotModel) -> None:
+        ahead = state.t_us / 1e6 - (time.monotonic() - self._t0)
+        if ahead > 0.002:
+            time.sleep(ahead)
+
+
+class _Logger:
+    """Writes each tick to a session recorder (MCAP), in robot time."""
+
+    def __init__(self, recorder: Any) -> None:
+        self.rec = recorder
+
+    def __call__(self, state: SimState, res: StepResult, model: RobotModel) -> None:
+        ns = state.t_us * 1000
+        st = State(state.t_us, state.sample_seq, state.adc, state.di, state.sample_seq,
+                   state.t_us, res.command, DeviceState.ARMED, StateFlags.CMD_APPLIED)
+        self.rec.write("/state", ns, state_to_json(st), ns)
+        self.rec.write("/cmd", ns, cmd_to_json(Cmd(state.sample_seq, res.command),
+                                               state.sample_seq), ns)
+        self.rec.write("/observation", ns, res.observation.to_dict(), ns)
+
+
+def main(args: argparse.Namespace) -> int:
+    """Run one simulated session; print its summary.  Returns the exit code."""
+    try:
+        robot = load_robot()
+        terrain = parse_terrain(args.terrain, args.seed)
+    except (HilError, GatewayError) as exc:
+        print(f"fourphase sim: {exc}", file=sys.stderr)
+        return 2
+    duration = args.duration
+    cycles = None
+    if duration is None:
+        if args.learn:
+            cycles = robot.learner.steps
+        else:
+            duration = 60.0
+    hooks: list[Any] = []
+    recorder = None
+    if args.realtime:
+        hooks.append(_Pacer())
+    if args.log:
+        try:
+            from gateway.recorder import SessionRecorder
+
+            recorder = SessionRecorder(args.log, {
+                "sim": {"terrain": terrain.name, "seed": args.seed, "duration_s": duration,
+                        "cycles": cycles, "wci_ms": args.wci, "learn": args.learn},
+                "robot": dict(robot.source),
+            })
+        except GatewayError as exc:
+            print(f"fourphase sim: {exc}", file=sys.stderr)
+            return 2
+        hooks.append(_Logger(recorder))
+
+    def on_step(state: SimState, res: StepResult, model: RobotModel) -> None:
+        for h in hooks:
+            h(state, res, model)
+
+    try:
+        result = run(terrain, duration_s=duration, cycles=cycles, wci_ms=args.wci,
+                     learn=args.learn, seed=args.seed, robot=robot,
+                     on_step=on_step if hooks else None)
+    except (HilError, GatewayError) as exc:
+        if recorder is not None:
+            recorder.close()
+        print(f"fourphase sim: {exc}", file=sys.stderr)
+        return 2
+    if recorder is not None:
+        recorder.close({"distance_m": result.distance_m, "speed_m_min": result.speed_m_min,
+                        "walking_quality": result.walking_quality, "falls": result.falls,
+                        "wci_ms": result.wci_ms, "counts": result.counts()},
+                       result.n_ticks * 1_000_000 // robot.tick_hz * 1000)
+    print(result.summary())
+    if recorder is not None:
+        print(f"session written to {args.log}")
+    return 0

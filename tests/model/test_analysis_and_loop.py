@@ -1,0 +1,117 @@
+"""Chapter 6 analyses; the in-process closed loop and ``fourphase sim``."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from gateway.cli import main as fourphase
+from hil.analysis import (
+    AnalysisError,
+    autocorrelation,
+    cross_correlation,
+    cycle_codes,
+    first_peak,
+    staircase_fraction,
+)
+from hil.closed_loop import run
+from hil.exceptions import ClosedLoopError
+
+IDEAL = np.array([4, 3, 2, 1] * 25)  # one leg's ideal cycle codes
+
+
+def test_the_ideal_walking_cycle_has_its_autocorrelation_peak_at_lag_4() -> None:
+    r = autocorrelation(IDEAL, 8)
+    assert r[0] == pytest.approx(1.0)
+    assert first_peak(r, 1) == 4
+
+
+def test_a_leg_one_phase_behind_peaks_at_cross_correlation_lag_1() -> None:
+    behind = np.roll(IDEAL, 1)
+    assert first_peak(cross_correlation(IDEAL, behind, 4)) == 1
+    assert first_peak(cross_correlation(IDEAL, np.roll(IDEAL, 3), 4)) == 3
+
+
+def test_constant_or_short_series_cannot_be_correlated() -> None:
+    with pytest.raises(AnalysisError, match="constant"):
+        autocorrelation(np.ones(10), 3)
+    with pytest.raises(AnalysisError, match="longer"):
+        autocorrelation(IDEAL[:3], 4)
+    with pytest.raises(AnalysisError, match="equal length"):
+        cross_correlation(IDEAL, IDEAL[:50], 4)
+
+
+def test_cycle_codes_keep_the_walking_code_unless_an_assisting_behaviour_ran() -> None:
+    codes = np.array([[4, 3, 2, 1]] * 3 + [[5, 5, 5, 5]] * 2 + [[4, 6, 2, 1], [5, 5, 7, 5]]
+                     + [[3, 2, 1, 4]])
+    fired = np.array([1, 0, 0, 0, 0, 1, 0, 1], dtype=bool)
+    cyc = cycle_codes(codes, fired)
+    assert cyc.tolist() == [[4, 3, 2, 1], [4, 6, 7, 1]]
+
+
+def test_cycle_codes_refuse_a_wrong_shape() -> None:
+    with pytest.raises(AnalysisError, match="shape"):
+        cycle_codes(np.zeros((5, 3)), np.zeros(5))
+
+
+def test_the_staircase_fraction_counts_4_3_2_1_transitions() -> None:
+    cyc = np.stack([IDEAL[:8]] * 4, axis=1)
+    assert staircase_fraction(cyc).tolist() == [1.0] * 4
+    cyc[4, 0] = 6
+    assert staircase_fraction(cyc)[0] == pytest.approx(5 / 7)
+
+
+def test_a_short_closed_loop_run_walks_forward_and_reports_its_figures() -> None:
+    r = run("flat", duration_s=6.0, seed=1)
+    assert r.codes.shape == (1200, 4) and r.fired.shape == (1200,)
+    assert r.distance_m > 0.2 and r.speed_m_min > 2.0
+    assert 0.0 < r.walking_quality <= 1.0
+    assert sum(sum(c.values()) for c in r.counts().values()) == 4 * 1200
+    assert "walking quality" in r.summary()
+    assert r.learned_wci_ms is None
+
+
+def test_the_loop_stops_after_the_asked_number_of_cpp_cycles() -> None:
+    r = run("flat", cycles=5, seed=0)
+    assert r.cycles == 5 and int(r.fired.sum()) == 5
+
+
+def test_the_same_seed_gives_the_same_closed_loop_run() -> None:
+    a = run("uneven", duration_s=4.0, seed=9)
+    b = run("uneven", duration_s=4.0, seed=9)
+    assert np.array_equal(a.codes, b.codes) and a.distance_m == b.distance_m
+    assert run("uneven", duration_s=4.0, seed=10).distance_m != a.distance_m
+
+
+def test_conflicting_loop_options_are_refused() -> None:
+    with pytest.raises(ClosedLoopError, match="exactly one"):
+        run("flat")
+    with pytest.raises(ClosedLoopError, match="learner"):
+        run("flat", duration_s=1, wci_ms=500, learn=True)
+    with pytest.raises(ClosedLoopError, match="wci_ms"):
+        run("flat", duration_s=1, wci_ms=0)
+
+
+def test_fourphase_sim_prints_the_summary(capsys: pytest.CaptureFixture[str]) -> None:
+    assert fourphase(["sim", "--duration", "3", "--seed", "2", "--terrain", "slope:2"]) == 0
+    out = capsys.readouterr().out
+    assert "speed" in out and "walking quality" in out and "Backward@1" in out
+
+
+def test_fourphase_sim_refuses_an_unknown_terrain(capsys: pytest.CaptureFixture[str]) -> None:
+    assert fourphase(["sim", "--terrain", "moon"]) == 2
+    assert "unknown terrain" in capsys.readouterr().err
+
+
+def test_fourphase_sim_records_a_session(tmp_path: Path) -> None:
+    log = tmp_path / "s.mcap"
+    assert fourphase(["sim", "--duration", "1", "--log", str(log)]) == 0
+    from mcap.reader import make_reader
+
+    with log.open("rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None
+    topics = {ch.topic for ch in summary.channels.values()}
+    assert {"/state", "/cmd", "/observation"} <= topics

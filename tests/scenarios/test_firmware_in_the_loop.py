@@ -1,0 +1,39 @@
+"""The closed loop through the real firmware: gateway ↔ pty ↔ AVR in simavr ↔ plant ↔ stub."""
+
+from __future__ import annotations
+
+import pytest
+
+from firmware_proto.messages import Config
+from gateway.controller import Controller
+from gateway.link import SerialLink
+from gateway.robot import load_robot
+from gateway.runner import GatewayRunner, RunnerConfig
+from hil.closed_loop import run
+from hil.model.robot import RobotModel
+from hil.simavr import SimavrBoard, tools_missing
+
+pytestmark = [pytest.mark.scenario, pytest.mark.simavr, pytest.mark.hil]
+
+PWM_PERIOD_MS = 20  #: the firmware's PWM period: the stub sees the coil drive averaged over it
+
+
+@pytest.mark.skipif(bool(tools_missing()), reason=f"needs {', '.join(tools_missing())}")
+def test_the_firmware_in_simavr_walks_the_stub_forward_more_slowly_than_in_process() -> None:
+    robot = load_robot()
+    model = RobotModel(robot, "flat", seed=1)
+    duration = 15.0
+    with SimavrBoard(plant=model, drive_window_ms=PWM_PERIOD_MS) as board:
+        link = SerialLink.open(board.url, baudrate=1_000_000)
+        try:
+            runner = GatewayRunner(link, Controller(robot), None,
+                                   RunnerConfig(duration_s=duration,
+                                                device=Config(rate_hz=robot.tick_hz)))
+            summary = runner.run()
+        finally:
+            link.close()
+    note = f"{summary.to_dict()}, walked {model.distance_m:.2f} m, falls {model.falls}"
+    assert summary.answered > 0.6 * duration * robot.tick_hz, note
+    assert model.distance_m > 0.2, note  # it walks ...
+    in_process = run("flat", duration_s=model.t_us / 1e6, seed=1)
+    assert model.distance_m < in_process.distance_m, note  # ... with fewer steps: slower
