@@ -15,6 +15,7 @@ from typing import Any
 
 from firmware_proto.messages import LOCKED, DeviceState, State, StateFlags, Valve, ValveMode
 from gateway.controller import Controller
+from gateway.exceptions import GatewayError
 from gateway.robot import load_robot, parse_robot
 from gateway.schemas import valves_to_json
 from replay.exceptions import ReplayMismatchError, SessionFileError
@@ -31,15 +32,24 @@ def state_from_json(d: dict[str, Any]) -> State:
 
 
 def controller_for(session: Session) -> Controller:
-    """A fresh controller configured as the recorded one was."""
+    """A fresh controller configured as the recorded one was.
+
+    The robot description is recorded either as TOML text (``robot.description``, by
+    ``fourphase run``) or as its parsed tables (by ``fourphase sim``); the run options
+    under ``run`` or ``sim``.
+    """
     robot_meta = session.metadata.get("robot", {})
-    text = robot_meta.get("description")
     try:
-        robot = parse_robot(tomllib.loads(text)) if text else load_robot()
-    except tomllib.TOMLDecodeError as exc:
-        raise SessionFileError(f"{session.path}: recorded robot description is corrupt: "
+        if "description" in robot_meta:
+            robot = parse_robot(tomllib.loads(robot_meta["description"]))
+        elif "robot" in robot_meta:
+            robot = parse_robot(robot_meta)
+        else:
+            robot = load_robot()
+    except (tomllib.TOMLDecodeError, GatewayError) as exc:
+        raise SessionFileError(f"{session.path}: recorded robot description is unusable: "
                                f"{exc}") from exc
-    run = session.metadata.get("run", {})
+    run = session.metadata.get("run") or session.metadata.get("sim") or {}
     return Controller(robot, wci_ms=run.get("wci_ms"), learn=run.get("learn") or None,
                       seed=run.get("seed"))
 

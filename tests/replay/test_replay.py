@@ -96,3 +96,13 @@ def test_a_session_written_by_hand_replays_against_its_metadata(tmp_path: Path) 
         rec.write("/state", 0, {"sample_seq": 0, "answered": False})
     session = load_session(path)
     assert rerun(session).steps == 0
+
+
+def test_a_learning_sim_session_on_a_slope_replays_bit_exactly(tmp_path: Path) -> None:
+    out = _run("sim", "--terrain", "slope:2.5", "--duration", "8", "--learn", "--seed", "5",
+               "--log", "learn.mcap", cwd=tmp_path)
+    assert out.returncode == 0, out.stderr
+    session = load_session(tmp_path / "learn.mcap")
+    assert session.metadata["sim"]["learn"] is True
+    report = rerun(session)
+    assert report.exact and report.steps == 1600
