@@ -11,6 +11,7 @@ Every exit path disarms the device (best effort; its watchdog makes it safe anyw
 
 from __future__ import annotations
 
+import gc
 import time
 from collections import deque
 from collections.abc import Callable
@@ -58,6 +59,7 @@ class RunnerConfig:
     miss_budget: int = 10  #: skipped + late samples in the window before degrading
     link_loss_s: float = 0.5
     handshake_timeout_s: float = 2.0
+    gc_every: int = 20  #: answered samples between the loop's own young-generation collections
 
 
 def _percentile(values: list[float], q: float) -> float:
@@ -161,7 +163,19 @@ class GatewayRunner:
             self.client.configure(cfg.device)
             self.client.arm()
             self._event("armed")
-            s.stop_reason = self._loop(start)
+            # A full collection can stop Python for tens of ms: freeze what setup made,
+            # turn automatic collection off, and collect the young generation ourselves
+            # in the slack right after each CMD is sent (see _loop).
+            gc.collect()
+            gc.freeze()
+            gc_was_enabled = gc.isenabled()
+            gc.disable()
+            try:
+                s.stop_reason = self._loop(start)
+            finally:
+                if gc_was_enabled:
+                    gc.enable()
+                gc.unfreeze()
         except GatewayError as exc:
             s.stop_reason = f"fault: {exc}"
             self._event(s.stop_reason, "error")
@@ -266,6 +280,8 @@ class GatewayRunner:
                 pending.pop(next(iter(pending)))
             s.answered += 1
             s.degraded += int(degraded)
+            if s.answered % cfg.gc_every == 0:
+                gc.collect(0)  # the young generation only: well under a millisecond
             steps.append(step_us)
             if rec is not None:
                 rec.write("/cmd", tx_ns, cmd_to_json(cmd, seq), newest.t_us * 1000)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 import importlib.util
 import shutil
 from collections.abc import Iterator
@@ -28,6 +29,18 @@ TARGETS = [
     pytest.param("virtual-can", id="virtual-can", marks=pytest.mark.hil),
     pytest.param("simavr", id="simavr", marks=[pytest.mark.hil, pytest.mark.simavr]),
 ]
+
+
+@pytest.fixture(autouse=True)
+def no_gc_pauses() -> Iterator[None]:
+    """The test process is the host: like the gateway's loop, keep the garbage collector
+    from stopping it for tens of ms in the middle of a timed case."""
+    gc.collect()
+    gc.disable()
+    try:
+        yield
+    finally:
+        gc.enable()
 
 
 @pytest.fixture(params=TARGETS)

@@ -194,10 +194,12 @@ def test_a_new_hello_starts_a_new_session_and_drops_to_safe(
     client.hello(12)
     state = next_state(link, where=lambda s: s.sample_seq < 5)
     assert state.state == DeviceState.CONFIGURED
-    assert dut.plant.drive == SAFE_DRIVE
+    assert all(v.mode == ValveMode.LOCK for v in state.applied)
     # commands of the new session still need ARM
     states = collect_states(link, 0.2, answer_with(EXTEND_HALF))
     assert all(s.state == DeviceState.CONFIGURED for s in states)
+    # measured at the coils (a whole PWM period later, so an off phase cannot pass for LOCK)
+    assert dut.plant.drive == SAFE_DRIVE
 
 
 def test_commands_of_an_old_session_are_ignored(client: DeviceClient, link: SerialLink) -> None:

@@ -1,0 +1,571 @@
+/* fp_codec.c - COBS, CRC-32C, payload layouts and framing (spec.md sections 2-4). */
+#include "fp_codec.h"
+
+#include <string.h>
+
+/* CRC-32C table, reflected polynomial 0x82F63B78. */
+static const uint32_t crc_table[256] FP_ROM = {
+    0x00000000UL, 0xF26B8303UL, 0xE13B70F7UL, 0x1350F3F4UL, 0xC79A971FUL, 0x35F1141CUL,
+    0x26A1E7E8UL, 0xD4CA64EBUL, 0x8AD958CFUL, 0x78B2DBCCUL, 0x6BE22838UL, 0x9989AB3BUL,
+    0x4D43CFD0UL, 0xBF284CD3UL, 0xAC78BF27UL, 0x5E133C24UL, 0x105EC76FUL, 0xE235446CUL,
+    0xF165B798UL, 0x030E349BUL, 0xD7C45070UL, 0x25AFD373UL, 0x36FF2087UL, 0xC494A384UL,
+    0x9A879FA0UL, 0x68EC1CA3UL, 0x7BBCEF57UL, 0x89D76C54UL, 0x5D1D08BFUL, 0xAF768BBCUL,
+    0xBC267848UL, 0x4E4DFB4BUL, 0x20BD8EDEUL, 0xD2D60DDDUL, 0xC186FE29UL, 0x33ED7D2AUL,
+    0xE72719C1UL, 0x154C9AC2UL, 0x061C6936UL, 0xF477EA35UL, 0xAA64D611UL, 0x580F5512UL,
+    0x4B5FA6E6UL, 0xB93425E5UL, 0x6DFE410EUL, 0x9F95C20DUL, 0x8CC531F9UL, 0x7EAEB2FAUL,
+    0x30E349B1UL, 0xC288CAB2UL, 0xD1D83946UL, 0x23B3BA45UL, 0xF779DEAEUL, 0x05125DADUL,
+    0x1642AE59UL, 0xE4292D5AUL, 0xBA3A117EUL, 0x4851927DUL, 0x5B016189UL, 0xA96AE28AUL,
+    0x7DA08661UL, 0x8FCB0562UL, 0x9C9BF696UL, 0x6EF07595UL, 0x417B1DBCUL, 0xB3109EBFUL,
+    0xA0406D4BUL, 0x522BEE48UL, 0x86E18AA3UL, 0x748A09A0UL, 0x67DAFA54UL, 0x95B17957UL,
+    0xCBA24573UL, 0x39C9C670UL, 0x2A993584UL, 0xD8F2B687UL, 0x0C38D26CUL, 0xFE53516FUL,
+    0xED03A29BUL, 0x1F682198UL, 0x5125DAD3UL, 0xA34E59D0UL, 0xB01EAA24UL, 0x42752927UL,
+    0x96BF4DCCUL, 0x64D4CECFUL, 0x77843D3BUL, 0x85EFBE38UL, 0xDBFC821CUL, 0x2997011FUL,
+    0x3AC7F2EBUL, 0xC8AC71E8UL, 0x1C661503UL, 0xEE0D9600UL, 0xFD5D65F4UL, 0x0F36E6F7UL,
+    0x61C69362UL, 0x93AD1061UL, 0x80FDE395UL, 0x72966096UL, 0xA65C047DUL, 0x5437877EUL,
+    0x4767748AUL, 0xB50CF789UL, 0xEB1FCBADUL, 0x197448AEUL, 0x0A24BB5AUL, 0xF84F3859UL,
+    0x2C855CB2UL, 0xDEEEDFB1UL, 0xCDBE2C45UL, 0x3FD5AF46UL, 0x7198540DUL, 0x83F3D70EUL,
+    0x90A324FAUL, 0x62C8A7F9UL, 0xB602C312UL, 0x44694011UL, 0x5739B3E5UL, 0xA55230E6UL,
+    0xFB410CC2UL, 0x092A8FC1UL, 0x1A7A7C35UL, 0xE811FF36UL, 0x3CDB9BDDUL, 0xCEB018DEUL,
+    0xDDE0EB2AUL, 0x2F8B6829UL, 0x82F63B78UL, 0x709DB87BUL, 0x63CD4B8FUL, 0x91A6C88CUL,
+    0x456CAC67UL, 0xB7072F64UL, 0xA457DC90UL, 0x563C5F93UL, 0x082F63B7UL, 0xFA44E0B4UL,
+    0xE9141340UL, 0x1B7F9043UL, 0xCFB5F4A8UL, 0x3DDE77ABUL, 0x2E8E845FUL, 0xDCE5075CUL,
+    0x92A8FC17UL, 0x60C37F14UL, 0x73938CE0UL, 0x81F80FE3UL, 0x55326B08UL, 0xA759E80BUL,
+    0xB4091BFFUL, 0x466298FCUL, 0x1871A4D8UL, 0xEA1A27DBUL, 0xF94AD42FUL, 0x0B21572CUL,
+    0xDFEB33C7UL, 0x2D80B0C4UL, 0x3ED04330UL, 0xCCBBC033UL, 0xA24BB5A6UL, 0x502036A5UL,
+    0x4370C551UL, 0xB11B4652UL, 0x65D122B9UL, 0x97BAA1BAUL, 0x84EA524EUL, 0x7681D14DUL,
+    0x2892ED69UL, 0xDAF96E6AUL, 0xC9A99D9EUL, 0x3BC21E9DUL, 0xEF087A76UL, 0x1D63F975UL,
+    0x0E330A81UL, 0xFC588982UL, 0xB21572C9UL, 0x407EF1CAUL, 0x532E023EUL, 0xA145813DUL,
+    0x758FE5D6UL, 0x87E466D5UL, 0x94B49521UL, 0x66DF1622UL, 0x38CC2A06UL, 0xCAA7A905UL,
+    0xD9F75AF1UL, 0x2B9CD9F2UL, 0xFF56BD19UL, 0x0D3D3E1AUL, 0x1E6DCDEEUL, 0xEC064EEDUL,
+    0xC38D26C4UL, 0x31E6A5C7UL, 0x22B65633UL, 0xD0DDD530UL, 0x0417B1DBUL, 0xF67C32D8UL,
+    0xE52CC12CUL, 0x1747422FUL, 0x49547E0BUL, 0xBB3FFD08UL, 0xA86F0EFCUL, 0x5A048DFFUL,
+    0x8ECEE914UL, 0x7CA56A17UL, 0x6FF599E3UL, 0x9D9E1AE0UL, 0xD3D3E1ABUL, 0x21B862A8UL,
+    0x32E8915CUL, 0xC083125FUL, 0x144976B4UL, 0xE622F5B7UL, 0xF5720643UL, 0x07198540UL,
+    0x590AB964UL, 0xAB613A67UL, 0xB831C993UL, 0x4A5A4A90UL, 0x9E902E7BUL, 0x6CFBAD78UL,
+    0x7FAB5E8CUL, 0x8DC0DD8FUL, 0xE330A81AUL, 0x115B2B19UL, 0x020BD8EDUL, 0xF0605BEEUL,
+    0x24AA3F05UL, 0xD6C1BC06UL, 0xC5914FF2UL, 0x37FACCF1UL, 0x69E9F0D5UL, 0x9B8273D6UL,
+    0x88D28022UL, 0x7AB90321UL, 0xAE7367CAUL, 0x5C18E4C9UL, 0x4F48173DUL, 0xBD23943EUL,
+    0xF36E6F75UL, 0x0105EC76UL, 0x12551F82UL, 0xE03E9C81UL, 0x34F4F86AUL, 0xC69F7B69UL,
+    0xD5CF889DUL, 0x27A40B9EUL, 0x79B737BAUL, 0x8BDCB4B9UL, 0x988C474DUL, 0x6AE7C44EUL,
+    0xBE2DA0A5UL, 0x4C4623A6UL, 0x5F16D052UL, 0xAD7D5351UL,
+};
+
+#if defined(__AVR__) && defined(FP_CRC_IN_RAM)
+/* The AVR loop: the table split into four byte planes, 256-aligned in RAM, so that the
+ * index needs no arithmetic: 22 cycles a byte instead of ~34 for the C loop. */
+static uint8_t crc_planes[4][256] __attribute__((aligned(256)));
+static uint8_t crc_planes_ready;
+
+static void crc_planes_init(void) {
+    for (uint16_t i = 0; i < 256; i++) {
+        uint32_t v = FP_ROM_U32(&crc_table[i]);
+        crc_planes[0][i] = (uint8_t)v;
+        crc_planes[1][i] = (uint8_t)(v >> 8);
+        crc_planes[2][i] = (uint8_t)(v >> 16);
+        crc_planes[3][i] = (uint8_t)(v >> 24);
+    }
+    crc_planes_ready = 1;
+}
+
+uint32_t fp_crc32c(const uint8_t *data, size_t n, uint32_t crc) {
+    uint32_t c = crc ^ 0xFFFFFFFFUL;
+    if (!crc_planes_ready) {
+        crc_planes_init();
+    }
+    if (n) {
+        uint16_t count = (uint16_t)n;
+        __asm__ __volatile__(
+            "1:\n\t"
+            "ld r30, X+\n\t"
+            "eor r30, %A[c]\n\t"
+            "mov r31, %[hi]\n\t"
+            "ld %A[c], Z\n\t"
+            "eor %A[c], %B[c]\n\t"
+            "inc r31\n\t"
+            "ld %B[c], Z\n\t"
+            "eor %B[c], %C[c]\n\t"
+            "inc r31\n\t"
+            "ld %C[c], Z\n\t"
+            "eor %C[c], %D[c]\n\t"
+            "inc r31\n\t"
+            "ld %D[c], Z\n\t"
+            "subi %A[n], 1\n\t"
+            "sbci %B[n], 0\n\t"
+            "brne 1b\n\t"
+            : [c] "+r"(c), [n] "+d"(count), "+x"(data)
+            : [hi] "r"((uint8_t)((uint16_t)&crc_planes[0][0] >> 8))
+            : "r30", "r31", "memory");
+    }
+    return c ^ 0xFFFFFFFFUL;
+}
+#else
+uint32_t fp_crc32c(const uint8_t *data, size_t n, uint32_t crc) {
+    uint32_t c = crc ^ 0xFFFFFFFFUL;
+    while (n--) {
+        c = FP_ROM_U32(&crc_table[(uint8_t)(c ^ *data++)]) ^ (c >> 8);
+    }
+    return c ^ 0xFFFFFFFFUL;
+}
+#endif
+
+size_t fp_cobs_encode(const uint8_t *in, size_t n, uint8_t *out) {
+    size_t code_at = 0, o = 1;
+    uint8_t code = 1;
+    for (size_t i = 0; i < n; i++) {
+        uint8_t b = in[i];
+        if (b == 0) {
+            out[code_at] = code;
+            code_at = o++;
+            code = 1;
+        } else {
+            out[o++] = b;
+            if (++code == 0xFF) {
+                out[code_at] = code;
+                code_at = o++;
+                code = 1;
+            }
+        }
+    }
+    out[code_at] = code;
+    return o;
+}
+
+int fp_cobs_decode(const uint8_t *in, size_t n, uint8_t *out, size_t cap) {
+    size_t i = 0, o = 0;
+    if (n == 0) {
+        return -1;
+    }
+    while (i < n) {
+        uint8_t code = in[i];
+        if (code == 0 || i + code > n) {
+            return -1;
+        }
+        i++;
+        for (uint8_t k = 1; k < code; k++) {
+            uint8_t b = in[i++];
+            if (b == 0) {
+                return -1;
+            }
+            if (o >= cap) {
+                return -2;
+            }
+            out[o++] = b;
+        }
+        if (code != 0xFF && i < n) {
+            if (o >= cap) {
+                return -2;
+            }
+            out[o++] = 0;
+        }
+    }
+    return (int)o;
+}
+
+/* ------------------------------------------------------------------ little-endian */
+#if defined(__BYTE_ORDER__) && __BYTE_ORDER__ == __ORDER_LITTLE_ENDIAN__
+/* the AVR and x86 are little-endian: a field is its memory image */
+static uint8_t *put16(uint8_t *p, uint16_t v) {
+    memcpy(p, &v, 2);
+    return p + 2;
+}
+static uint8_t *put32(uint8_t *p, uint32_t v) {
+    memcpy(p, &v, 4);
+    return p + 4;
+}
+static uint8_t *put64(uint8_t *p, uint64_t v) {
+    memcpy(p, &v, 8);
+    return p + 8;
+}
+static uint16_t get16(const uint8_t *p) {
+    uint16_t v;
+    memcpy(&v, p, 2);
+    return v;
+}
+static uint32_t get32(const uint8_t *p) {
+    uint32_t v;
+    memcpy(&v, p, 4);
+    return v;
+}
+static uint64_t get64(const uint8_t *p) {
+    uint64_t v;
+    memcpy(&v, p, 8);
+    return v;
+}
+#else
+static uint8_t *put16(uint8_t *p, uint16_t v) {
+    p[0] = (uint8_t)v;
+    p[1] = (uint8_t)(v >> 8);
+    return p + 2;
+}
+static uint8_t *put32(uint8_t *p, uint32_t v) {
+    p = put16(p, (uint16_t)v);
+    return put16(p, (uint16_t)(v >> 16));
+}
+static uint8_t *put64(uint8_t *p, uint64_t v) {
+    p = put32(p, (uint32_t)v);
+    return put32(p, (uint32_t)(v >> 32));
+}
+static uint16_t get16(const uint8_t *p) { return (uint16_t)(p[0] | ((uint16_t)p[1] << 8)); }
+static uint32_t get32(const uint8_t *p) {
+    return (uint32_t)get16(p) | ((uint32_t)get16(p + 2) << 16);
+}
+static uint64_t get64(const uint8_t *p) {
+    return (uint64_t)get32(p) | ((uint64_t)get32(p + 4) << 32);
+}
+#endif
+
+/* 16 two-bit modes, channel 0 in bits 0-1 (built byte by byte: no variable shifts,
+ * which the AVR does one bit per instruction). */
+static uint32_t pack_modes(const uint8_t *modes) {
+    uint8_t b[4];
+    for (uint8_t k = 0; k < 4; k++) {
+        const uint8_t *m = modes + 4 * k;
+        b[k] = (uint8_t)((m[0] & 3u) | ((m[1] & 3u) << 2) | ((m[2] & 3u) << 4) |
+                         ((m[3] & 3u) << 6));
+    }
+    return get32(b);
+}
+
+/* 0 if every mode is lock/extend/contract. */
+static int unpack_modes(uint32_t w, uint8_t *modes) {
+    uint8_t b[4];
+    uint8_t bad = 0;
+    put32(b, w);
+    for (uint8_t k = 0; k < 4; k++) {
+        uint8_t v = b[k];
+        for (uint8_t j = 0; j < 4; j++) {
+            uint8_t m = v & 3u;
+            *modes++ = m;
+            bad |= (uint8_t)(m == 3u);
+            v >>= 2;
+        }
+    }
+    return bad;
+}
+
+static uint8_t *put_valves(uint8_t *p, const fp_valves_t *v) {
+    p = put32(p, pack_modes(v->mode));
+    memcpy(p, v->duty, FP_N_VALVES);
+    return p + FP_N_VALVES;
+}
+
+static int get_valves(const uint8_t *p, fp_valves_t *v) {
+    int bad = unpack_modes(get32(p), v->mode);
+    for (uint8_t i = 0; i < FP_N_VALVES; i++) {
+        v->duty[i] = p[4 + i];
+        bad |= v->duty[i] > 100;
+    }
+    return bad;
+}
+
+/* ------------------------------------------------------------------ payloads */
+int fp_payload_size(uint8_t type) {
+    switch (type) {
+    case FP_HELLO: return 8;
+    case FP_CONFIG: return 13;
+    case FP_ARM:
+    case FP_DISARM:
+    case FP_ESTOP:
+    case FP_GET_COUNTERS: return 0;
+    case FP_CMD: return 24;
+    case FP_PING: return 8;
+    case FP_CAPS: return 22;
+    case FP_ACK: return 4;
+    case FP_STATE: return 78;
+    case FP_COUNTERS: return 4 * FP_N_COUNTERS;
+    case FP_PONG: return 24;
+    case FP_ERROR: return 2;
+    default: return -1;
+    }
+}
+
+int fp_payload_pack(uint8_t type, const fp_msg_t *m, uint8_t *out) {
+    uint8_t *p = out;
+    switch (type) {
+    case FP_HELLO:
+        *p++ = m->hello.proto_major;
+        *p++ = m->hello.proto_minor;
+        p = put16(p, m->hello.session);
+        p = put32(p, m->hello.schema_hash);
+        break;
+    case FP_CONFIG:
+        p = put16(p, m->config.rate_hz);
+        p = put16(p, m->config.t1_stale_ms);
+        p = put16(p, m->config.t2_watchdog_ms);
+        p = put16(p, m->config.pwm_period_ms);
+        *p++ = m->config.debounce_ms;
+        p = put32(p, pack_modes(m->config.safe_modes));
+        break;
+    case FP_ARM:
+    case FP_DISARM:
+    case FP_ESTOP:
+    case FP_GET_COUNTERS:
+        break;
+    case FP_CMD:
+        p = put32(p, m->cmd.answers);
+        p = put_valves(p, &m->cmd.valves);
+        break;
+    case FP_PING:
+        p = put64(p, m->ping.host_t_us);
+        break;
+    case FP_CAPS: {
+        const fp_caps_t *c = &m->caps;
+        *p++ = c->proto_major;
+        *p++ = c->proto_minor;
+        *p++ = c->fw_major;
+        *p++ = c->fw_minor;
+        *p++ = c->fw_patch;
+        *p++ = c->reset_cause;
+        *p++ = c->n_valves;
+        *p++ = c->n_adc;
+        *p++ = c->n_di;
+        *p++ = c->adc_bits;
+        p = put16(p, c->max_rate_hz);
+        p = put16(p, c->mtu);
+        p = put32(p, c->schema_hash);
+        p = put32(p, c->boot_count);
+        break;
+    }
+    case FP_ACK:
+        *p++ = m->ack.ref_type;
+        p = put16(p, m->ack.ref_seq);
+        *p++ = m->ack.status;
+        break;
+    case FP_STATE: {
+        const fp_state_t *s = &m->state;
+        p = put64(p, s->t_us);
+        p = put32(p, s->sample_seq);
+        for (uint8_t i = 0; i < FP_N_ADC; i++) {
+            p = put16(p, s->adc[i]);
+        }
+        p = put16(p, s->di);
+        p = put16(p, s->cmd_seq);
+        p = put64(p, s->cmd_t_us);
+        p = put_valves(p, &s->applied);
+        *p++ = s->state;
+        *p++ = s->flags;
+        break;
+    }
+    case FP_COUNTERS: {
+        const fp_counters_t *cs = &m->counters;
+        const uint32_t v[FP_N_COUNTERS] = {cs->frames_rx,  cs->frames_tx,    cs->crc_errors,
+                                           cs->framing_errors, cs->seq_gaps, cs->late_cmds,
+                                           cs->wdt_trips,  cs->rx_overflows, cs->rejected_cmds,
+                                           cs->worst_loop_us};
+        for (uint8_t i = 0; i < FP_N_COUNTERS; i++) {
+            p = put32(p, v[i]);
+        }
+        break;
+    }
+    case FP_PONG:
+        p = put64(p, m->pong.host_t_us);
+        p = put64(p, m->pong.device_rx_us);
+        p = put64(p, m->pong.device_tx_us);
+        break;
+    case FP_ERROR: {
+        uint8_t n = m->error.text_len > FP_ERROR_TEXT_MAX ? FP_ERROR_TEXT_MAX : m->error.text_len;
+        *p++ = m->error.code;
+        *p++ = m->error.ref_type;
+        memcpy(p, m->error.text, n);
+        p += n;
+        break;
+    }
+    default:
+        return -1;
+    }
+    return (int)(p - out);
+}
+
+fp_status_t fp_payload_unpack(uint8_t type, const uint8_t *p, size_t n, fp_msg_t *m) {
+    int size = fp_payload_size(type);
+    if (size < 0) {
+        return FP_ST_TYPE;
+    }
+    if (type == FP_ERROR) {
+        if (n < 2 || n > 2 + FP_ERROR_TEXT_MAX) {
+            return FP_ST_PAYLOAD;
+        }
+    } else if (n != (size_t)size) {
+        return FP_ST_PAYLOAD;
+    }
+    switch (type) {
+    case FP_HELLO:
+        m->hello.proto_major = p[0];
+        m->hello.proto_minor = p[1];
+        m->hello.session = get16(p + 2);
+        m->hello.schema_hash = get32(p + 4);
+        break;
+    case FP_CONFIG:
+        m->config.rate_hz = get16(p);
+        m->config.t1_stale_ms = get16(p + 2);
+        m->config.t2_watchdog_ms = get16(p + 4);
+        m->config.pwm_period_ms = get16(p + 6);
+        m->config.debounce_ms = p[8];
+        if (unpack_modes(get32(p + 9), m->config.safe_modes)) {
+            return FP_ST_PAYLOAD;
+        }
+        break;
+    case FP_ARM:
+    case FP_DISARM:
+    case FP_ESTOP:
+    case FP_GET_COUNTERS:
+        break;
+    case FP_CMD:
+        m->cmd.answers = get32(p);
+        if (get_valves(p + 4, &m->cmd.valves)) {
+            return FP_ST_PAYLOAD;
+        }
+        break;
+    case FP_PING:
+        m->ping.host_t_us = get64(p);
+        break;
+    case FP_CAPS: {
+        fp_caps_t *c = &m->caps;
+        c->proto_major = p[0];
+        c->proto_minor = p[1];
+        c->fw_major = p[2];
+        c->fw_minor = p[3];
+        c->fw_patch = p[4];
+        c->reset_cause = p[5];
+        c->n_valves = p[6];
+        c->n_adc = p[7];
+        c->n_di = p[8];
+        c->adc_bits = p[9];
+        c->max_rate_hz = get16(p + 10);
+        c->mtu = get16(p + 12);
+        c->schema_hash = get32(p + 14);
+        c->boot_count = get32(p + 18);
+        break;
+    }
+    case FP_ACK:
+        m->ack.ref_type = p[0];
+        m->ack.ref_seq = get16(p + 1);
+        m->ack.status = p[3];
+        break;
+    case FP_STATE: {
+        fp_state_t *s = &m->state;
+        s->t_us = get64(p);
+        s->sample_seq = get32(p + 8);
+        for (uint8_t i = 0; i < FP_N_ADC; i++) {
+            s->adc[i] = get16(p + 12 + 2 * i);
+        }
+        s->di = get16(p + 44);
+        s->cmd_seq = get16(p + 46);
+        s->cmd_t_us = get64(p + 48);
+        if (get_valves(p + 56, &s->applied)) {
+            return FP_ST_PAYLOAD;
+        }
+        s->state = p[76];
+        s->flags = p[77];
+        if (s->state > FP_STALE) {
+            return FP_ST_PAYLOAD;
+        }
+        break;
+    }
+    case FP_COUNTERS: {
+        fp_counters_t *c = &m->counters;
+        uint32_t *v[FP_N_COUNTERS] = {&c->frames_rx,  &c->frames_tx,    &c->crc_errors,
+                                      &c->framing_errors, &c->seq_gaps, &c->late_cmds,
+                                      &c->wdt_trips,  &c->rx_overflows, &c->rejected_cmds,
+                                      &c->worst_loop_us};
+        for (uint8_t i = 0; i < FP_N_COUNTERS; i++) {
+            *v[i] = get32(p + 4 * i);
+        }
+        break;
+    }
+    case FP_PONG:
+        m->pong.host_t_us = get64(p);
+        m->pong.device_rx_us = get64(p + 8);
+        m->pong.device_tx_us = get64(p + 16);
+        break;
+    case FP_ERROR:
+        m->error.code = p[0];
+        m->error.ref_type = p[1];
+        m->error.text_len = (uint8_t)(n - 2);
+        memcpy(m->error.text, p + 2, n - 2);
+        break;
+    default:
+        return FP_ST_TYPE;
+    }
+    return FP_ST_OK;
+}
+
+/* ------------------------------------------------------------------ frames */
+uint8_t fp_encode(uint8_t type, uint16_t session, uint16_t seq, const fp_msg_t *msg,
+                  uint8_t *out) {
+    uint8_t body[FP_MTU];
+    body[0] = FP_FRAME_VERSION;
+    body[1] = type;
+    put16(body + 2, session);
+    put16(body + 4, seq);
+    int n = fp_payload_pack(type, msg, body + FP_HEADER_SIZE);
+    if (n < 0) {
+        return 0;
+    }
+    size_t len = FP_HEADER_SIZE + (size_t)n;
+    put32(body + len, fp_crc32c(body, len, 0));
+    len += FP_CRC_SIZE;
+    size_t e = fp_cobs_encode(body, len, out);
+    out[e++] = 0;
+    return (uint8_t)e;
+}
+
+fp_status_t fp_decode_block(const uint8_t *block, size_t n, fp_frame_t *out) {
+    uint8_t raw[FP_MTU];
+    if (n > FP_MAX_COBS) {
+        return FP_ST_OVERSIZE;
+    }
+    int len = fp_cobs_decode(block, n, raw, sizeof raw);
+    if (len == -2) {
+        return FP_ST_OVERSIZE;
+    }
+    if (len < 0) {
+        return FP_ST_COBS;
+    }
+    if ((size_t)len < FP_HEADER_SIZE + FP_CRC_SIZE) {
+        return FP_ST_SHORT;
+    }
+    size_t body = (size_t)len - FP_CRC_SIZE;
+    if (fp_crc32c(raw, body, 0) != get32(raw + body)) {
+        return FP_ST_CRC;
+    }
+    out->ver = raw[0];
+    out->type = raw[1];
+    out->session = get16(raw + 2);
+    out->seq = get16(raw + 4);
+    if (out->ver != FP_FRAME_VERSION) {
+        return FP_ST_VERSION;
+    }
+    return fp_payload_unpack(out->type, raw + FP_HEADER_SIZE, body - FP_HEADER_SIZE,
+                             &out->msg);
+}
+
+void fp_decoder_init(fp_decoder_t *d) {
+    d->len = 0;
+    d->overflow = 0;
+}
+
+fp_status_t fp_decoder_push(fp_decoder_t *d, uint8_t byte, fp_frame_t *out) {
+    if (byte == 0) {
+        uint8_t len = d->len;
+        d->len = 0;
+        if (d->overflow) {
+            d->overflow = 0;
+            return FP_ST_PENDING;
+        }
+        if (len == 0) {
+            return FP_ST_PENDING; /* idle fill */
+        }
+        return fp_decode_block(d->buf, len, out);
+    }
+    if (d->overflow) {
+        return FP_ST_PENDING;
+    }
+    if (d->len >= FP_MAX_COBS) {
+        d->overflow = 1;
+        d->len = 0;
+        return FP_ST_OVERSIZE;
+    }
+    d->buf[d->len++] = byte;
+    return FP_ST_PENDING;
+}
