@@ -161,16 +161,17 @@ class GatewayRunner:
                     k: (v if not isinstance(v, tuple) else [int(m) for m in v])
                     for k, v in asdict(cfg.device).items()})
             self.client.configure(cfg.device)
-            self.client.arm()
-            self._event("armed")
-            # A full collection can stop Python for tens of ms: freeze what setup made,
-            # turn automatic collection off, and collect the young generation ourselves
-            # in the slack right after each CMD is sent (see _loop).
+            # A full collection can stop Python for tens of ms, longer with a big heap: do
+            # it now, before ARM starts the device's watchdog, freeze what setup made,
+            # and turn automatic collection off; the loop collects the young generation
+            # itself in the slack right after each CMD is sent (see _loop).
             gc.collect()
             gc.freeze()
             gc_was_enabled = gc.isenabled()
             gc.disable()
             try:
+                self.client.arm()
+                self._event("armed")
                 s.stop_reason = self._loop(start)
             finally:
                 if gc_was_enabled:
@@ -216,6 +217,7 @@ class GatewayRunner:
         last_seq: int | None = None
         last_rx = time.monotonic()
         degraded = False
+        armed_seen = False
         next_progress = start + 1.0
         while True:
             now = time.monotonic()
@@ -229,6 +231,14 @@ class GatewayRunner:
             states: list[State] = []
             for f in frames:
                 if isinstance(f.msg, State):
+                    if not armed_seen and f.msg.state == DeviceState.CONFIGURED:
+                        # sampled before our ARM took effect: nothing to answer, no miss
+                        if rec is not None:
+                            rec.write("/state", rx_ns, state_to_json(f.msg, answered=False),
+                                      f.msg.t_us * 1000)
+                        last_rx = time.monotonic()
+                        continue
+                    armed_seen = True
                     states.append(f.msg)
                 elif isinstance(f.msg, Error):
                     self._event(f"device error {f.msg.code}: {f.msg.text}", "warning")
