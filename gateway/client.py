@@ -40,6 +40,14 @@ from gateway.exceptions import (
 from gateway.link import SerialLink
 
 
+def error_name(code: int) -> str:
+    """``ErrorCode`` name of a device error code, or the number if it is not one we know."""
+    try:
+        return ErrorCode(code).name
+    except ValueError:
+        return f"error {code}"
+
+
 @dataclass(frozen=True)
 class ClockSample:
     """One PING/PONG exchange: round trip and device-minus-host clock offset, µs."""
@@ -74,7 +82,7 @@ class DeviceClient:
                 f"{self.link.url}: no answer to {msg.TYPE.name} within {self.timeout:.1f} s")
         if isinstance(frame.msg, Error):
             raise DeviceRefusedError(
-                f"device refused {msg.TYPE.name}: {ErrorCode(frame.msg.code).name}: "
+                f"device refused {msg.TYPE.name}: {error_name(frame.msg.code)}: "
                 f"{frame.msg.text}", frame.msg.code)
         if isinstance(frame.msg, Ack) and frame.msg.status != 0:
             raise DeviceRefusedError(f"device refused {msg.TYPE.name} (ACK status "
@@ -100,9 +108,7 @@ class DeviceClient:
             raise HandshakeError(f"{self.link.url}: no CAPS within {self.timeout:.1f} s "
                                  "(is a fourphase device on this port, at this baud rate?)")
         if isinstance(frame.msg, Error):
-            code = ErrorCode(frame.msg.code) if frame.msg.code in ErrorCode._value2member_map_ \
-                else frame.msg.code
-            text = f"device refused HELLO: {getattr(code, 'name', code)}: {frame.msg.text}"
+            text = f"device refused HELLO: {error_name(frame.msg.code)}: {frame.msg.text}"
             if frame.msg.code in (ErrorCode.VERSION_MISMATCH, ErrorCode.SCHEMA_MISMATCH):
                 raise VersionMismatchError(text)
             raise HandshakeError(text)
