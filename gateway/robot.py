@@ -121,6 +121,7 @@ class GaitDescription:
     stance: float  #: α/β stroke of the neutral standing leg
     delta_neutral: float  #: δ stroke of the neutral posture
     safe_swing: float  #: swing position p of the Protect "safe" posture
+    stall_move: float  #: a push that moves the swing less than this in ``timeouts.stall`` stalled
 
     @property
     def positions(self) -> tuple[float, float, float, float]:
@@ -141,6 +142,7 @@ class TimeoutsDescription:
     legdown: int
     protect: int
     recover: int  #: a 5° tilt lasting longer than this triggers Protect ("not recovered")
+    stall: int  #: a Backward push that has not moved ``gait.stall_move`` in this long gives up
 
 
 @dataclass(frozen=True, slots=True)
@@ -371,6 +373,7 @@ def parse_robot(data: Mapping[str, Any]) -> RobotDescription:
         stance=t.get_float("stance", 0.0, 1.0),
         delta_neutral=t.get_float("delta_neutral", 0.0, 1.0),
         safe_swing=t.get_float("safe_swing", 0.0, 1.0),
+        stall_move=t.get_float("stall_move", 0.001, 0.2),
     )
     t.done()
     _order(t, ("a", "b", "c", "d"), gait.positions)
@@ -391,6 +394,7 @@ def parse_robot(data: Mapping[str, Any]) -> RobotDescription:
                 "legdown",
                 "protect",
                 "recover",
+                "stall",
             )
         }
     )

@@ -9,12 +9,14 @@ outputs are 4-tuples of :class:`~firmware_proto.messages.Valve` for (α, β, γ,
 behaviour   stage        cylinders                                   ends when (or timeout)
 ==========  ===========  ==========================================  ======================
 Stand       lock         all locked                                  never (``stand``)
-Forward     prepare      α β δ extend full duty (a timed push)       its time (prepare)
-Forward     swing        α β contract full (lock at ``lift``), γ     swing >= d - tol
+Forward     prepare      α β δ extend full duty (a timed push; only  its time (prepare)
+                         δ when restarted in the same cycle)
+Forward     swing        α β contract full (lock at ``lift``), γ     swing >= d
                          full duty toward d
 Forward     finish       α β extend half, δ contract half to neutral foot contact closes
 Backward@k  push         γ half duty one unit back (d→c, c→b, b→a);  swing within tol of
-                         α β extend half while the foot is off        the target position
+                         α β extend half while the foot is off        the target, or stalled
+                                                                     (``timeouts.stall``)
 Balance     level        α β extend (corner low) / contract (corner  the corner's tilt
                          high) half duty, or hold when ambiguous     cleared
 LegDown     lower        α β extend full duty                        foot contact closes
@@ -76,9 +78,11 @@ class LegContext:
         "g",
         "owed",
         "p",
+        "p_ref",
         "phase",
         "protect",
         "started_cycle",
+        "still",
         "tilt",
     )
 
@@ -97,6 +101,8 @@ class LegContext:
         self.g = 0.0  #: γ stroke fraction
         self.d = 0.0  #: δ stroke fraction
         self.p = 0.0  #: swing position (0 = a, 1 = d)
+        self.p_ref = 0.0  #: swing position when it last moved by ``gait.stall_move``
+        self.still = 0  #: ticks since the swing last moved by ``gait.stall_move``
 
 
 def _valve(mode: ValveMode, duty: int) -> Valve:
@@ -122,7 +128,9 @@ def build_leg(robot: RobotDescription, leg: LegDescription) -> Subsumption[LegCo
 
     # ---- Forward: prepare / swing / finish
     lift = gait.lift
-    d_reached = gait.d - tol
+    # The swing runs at full duty onto position d itself (not d - tol): stopping a
+    # tolerance short made the first Backward unit (d → c + tol) shorter still.
+    d_reached = gait.d
     delta_hi = gait.delta_neutral + tol
     prepare_out: Out = (EF, EF, L, EF)
 
@@ -132,17 +140,33 @@ def build_leg(robot: RobotDescription, leg: LegDescription) -> Subsumption[LegCo
     def finish_out(c: LegContext) -> Out:
         return (EH, EH, L, CH if c.d > delta_hi else L)
 
-    forward = Program(
-        "Forward",
-        (
-            Stage("prepare", lambda c: prepare_out, None, tk(tmo.forward_prepare)),
-            Stage("swing", swing_out, lambda c: c.p >= d_reached, tk(tmo.forward_swing)),
-            Stage("finish", finish_out, lambda c: c.foot, tk(tmo.forward_finish)),
+    forward_stages: tuple[Stage[LegContext, Out], ...] = (
+        Stage("prepare", lambda c: prepare_out, None, tk(tmo.forward_prepare)),
+        Stage("swing", swing_out, lambda c: c.p >= d_reached, tk(tmo.forward_swing)),
+        Stage("finish", finish_out, lambda c: c.foot, tk(tmo.forward_finish)),
+    )
+    # A Forward interrupted by an assisting behaviour restarts, in the same cycle, with a
+    # prepare that only shifts the weight sideways (δ): pushing α β out again would
+    # ratchet the leg longer with every interruption.
+    reprepare_out: Out = (L, L, L, EF)
+    forward_programs = (
+        Program("Forward", forward_stages, CODE_FORWARD),
+        Program(
+            "Forward",
+            (
+                Stage("prepare", lambda c: reprepare_out, None, tk(tmo.forward_prepare)),
+                *forward_stages[1:],
+            ),
+            CODE_FORWARD,
         ),
-        CODE_FORWARD,
     )
 
+    def forward_select(c: LegContext) -> int:
+        return 1 if c.started_cycle == c.cycle else 0
+
     # ---- Backward@phase: one unit back, target c (phase 3), b (phase 2), a (phase 1)
+    stall = tk(tmo.stall)
+
     def backward(phase: int, target: float) -> Program[LegContext, Out]:
         lo, hi = target - tol, target + tol
 
@@ -154,7 +178,8 @@ def build_leg(robot: RobotDescription, leg: LegDescription) -> Subsumption[LegCo
             return (EH, EH, g, L)
 
         def done(c: LegContext) -> bool:
-            return lo <= c.p <= hi
+            # reached, or stalled: the cylinder has no strength left against its load
+            return lo <= c.p <= hi or c.still >= stall
 
         return Program(f"Backward@{phase}", (Stage("push", out, done, tk(tmo.backward)),), phase)
 
@@ -214,6 +239,8 @@ def build_leg(robot: RobotDescription, leg: LegDescription) -> Subsumption[LegCo
     # ---- hooks: the walking behaviours settle the CPP's "fired" latch of their cycle
     def walk_start(c: LegContext) -> None:
         c.started_cycle = c.cycle
+        c.p_ref = c.p
+        c.still = 0
 
     def walk_finish(c: LegContext, timed_out: bool) -> None:
         # ended (by its conditions or a timeout) in the cycle that scheduled it
@@ -237,7 +264,7 @@ def build_leg(robot: RobotDescription, leg: LegDescription) -> Subsumption[LegCo
             FORWARD,
             STAND | BACKWARD,
             lambda c: c.owed and c.phase == 0,
-            Action(forward),
+            Action(forward_programs, forward_select),
             walk_start,
             walk_finish,
         ),

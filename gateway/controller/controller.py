@@ -132,6 +132,7 @@ class Controller:
             | (1 << inp.tilt_right_10)
         )
         self._recover_ticks = robot.ticks(robot.timeouts.recover)
+        self._stall_move = robot.gait.stall_move
         self._lock = Valve(ValveMode.LOCK, 0)
         self._n_adc = 1 + max(a for io in self._io for a in io.adc)
         self.reset()
@@ -216,6 +217,7 @@ class Controller:
         last = self._last_seq
         if last is None:
             now = 0
+            dt = 1
         else:
             jump = (seq - last) % _SEQ_MOD
             if jump == 0 or jump >= _SEQ_MOD // 2:
@@ -224,6 +226,7 @@ class Controller:
                     " (call reset() after a device restart)"
                 )
             now = self.tick + jump
+            dt = jump
         adc = state.adc
         if len(adc) < self._n_adc:
             raise ControllerError(f"state has {len(adc)} A/D values, need {self._n_adc}")
@@ -249,6 +252,8 @@ class Controller:
 
         # ---- the four Subsumption objects
         cmd = self._cmd
+        stall_move = self._stall_move
+
         obs_legs = []
         walk = 0
         assist = False
@@ -265,7 +270,13 @@ class Controller:
             ctx.b = 0.0 if b < 0.0 else 1.0 if b > 1.0 else b
             ctx.g = g = 0.0 if g < 0.0 else 1.0 if g > 1.0 else g
             ctx.d = 0.0 if d < 0.0 else 1.0 if d > 1.0 else d
-            ctx.p = io.p0 + io.p1 * g
+            ctx.p = p = io.p0 + io.p1 * g
+            dp = p - ctx.p_ref
+            if dp > stall_move or dp < -stall_move:
+                ctx.p_ref = p
+                ctx.still = 0
+            else:
+                ctx.still += dt
             ctx.foot = (di & io.foot) != 0
             ctx.tilt = tilt
             lo, hi = io.low, io.high

@@ -44,6 +44,7 @@ from hil.model.geometry import COG_HEIGHT_M
 __all__ = [
     "CONTACT_TOL_M",
     "FALL_TILT_DEG",
+    "RISE_M",
     "Body",
     "support_plane",
 ]
@@ -51,6 +52,9 @@ __all__ = [
 G = 9.81
 #: a foot this close to the resting plane touches the carpet pile (its switch is closed)
 CONTACT_TOL_M = 0.008
+#: the ground under a foot in the air rising by more than this in one step, into the foot,
+#: is an obstacle's face the foot ran into (not ground it came down onto)
+RISE_M = 0.0005
 BODY_TAU_S = 0.10  #: lag of the body velocity behind the stance feet's push
 FALL_TILT_DEG = 20.0  #: tilt beyond which the body cannot be caught (point of no return)
 SLIP_BASE = 0.05  #: fraction of the stance-foot travel lost to slip on flat carpet
@@ -58,6 +62,9 @@ SLIP_PER_SPEED = 0.3  #: additional slip fraction per m/s of foot speed
 SLIP_PER_SLOPE = 1.5  #: additional slip per unit sin(uphill slope) (negative downhill)
 SLIP_NOISE = 0.04  #: spread (uniform ±) of the slip fraction, per step
 _EPS_BARY = -1e-9
+#: a pushing leg carries a tipping body straight onto its resting plane only within this
+#: (tan of the angle, ≈ 1.1°); farther away the tip goes on
+SNAP_TAN = 0.02
 FREE_LEVER_M = 0.5  #: lever used when fewer than two feet touch: the body falls freely
 _TRIANGLES = ((0, 1, 2), (0, 1, 3), (0, 2, 3), (1, 2, 3))
 _FALL_TAN = math.tan(math.radians(FALL_TILT_DEG))
@@ -163,6 +170,8 @@ class Body:
         self.supported = True
         self.contact = [True, True, True, True]
         self.share = [0.25, 0.25, 0.25, 0.25]  #: fraction of the weight on each foot
+        self.against = [False, False, False, False]  #: foot stopped against an obstacle face
+        self._ground = [0.0, 0.0, 0.0, 0.0]  #: ground height under each foot, last step
         self._fx = [0.0, 0.0, 0.0, 0.0]
         self._fy = [0.0, 0.0, 0.0, 0.0]
         self._r = [0.0, 0.0, 0.0, 0.0]
@@ -183,18 +192,38 @@ class Body:
         r = self._r
         e_sum = 0.0
         tan = self._plane_tan
+        z = self.z
+        contact = self.contact
+        against = self.against
+        ground = self._ground
         for i in range(4):
-            x, y, z = feet[i]
-            e = -z
+            fxi, fyi, fzi = feet[i]
+            e = -fzi
             e_sum += e
             # A tilted rigid robot swings its feet (below the hips) the other way from
             # its COG (above them): offsets to first order in the tilt.
-            px = x + e * a
-            py = y + e * b
+            px = fxi + e * a
+            py = fyi + e * b
             fx[i] = px
             fy[i] = py
             if tan is None:
-                r[i] = height(x0 + px, y0 + py) + e
+                g = height(x0 + px, y0 + py)
+                ri = g + e
+                if contact[i]:
+                    against[i] = False
+                else:
+                    # A foot in the air that the ground rose into (it moved sideways into an
+                    # obstacle's face, rather than coming down onto it) is stopped against
+                    # the face: it neither climbs onto it nor carries the body until it is
+                    # lifted clear.
+                    gap = ri - (z + a * px + b * py)
+                    if gap <= 0.0:
+                        against[i] = False
+                    elif against[i] or (gap > CONTACT_TOL_M and g > ground[i] + RISE_M):
+                        against[i] = True
+                        ri = z + a * px + b * py - 2.0 * CONTACT_TOL_M
+                ground[i] = g
+                r[i] = ri
             else:
                 r[i] = (x0 + px) * tan + e
         cx = cog[0] - COG_HEIGHT_M * a
@@ -288,13 +317,21 @@ class Body:
             self.b = b - step * dy / dn
         else:
             tz, ta, tb = sp[0], sp[1], sp[2]
-            pen = False
+            pen = 0.0
             for i in range(4):
-                if z + a * fx[i] + b * fy[i] < r[i] - 1e-6:
-                    pen = True
-                    break
+                d = r[i] - (z + a * fx[i] + b * fy[i])
+                if d > pen:
+                    pen = d
             drop = (z + a * cx + b * cy) - (tz + ta * cx + tb * cy)
-            if pen or drop <= 1e-5:
+            turn = math.hypot(ta - a, tb - b)
+            if pen > 1e-6 and self.tip_rate > 0.0 and turn > SNAP_TAN:
+                # A leg pushing while the body tips lifts it out of the ground; it does not
+                # carry it at once onto a resting plane far from its attitude (through a
+                # lifted foot): the tip goes on from the lifted pose.
+                z += pen
+                self.z = z
+                drop -= pen
+            if (pen > 1e-6 and not (self.tip_rate > 0.0 and turn > SNAP_TAN)) or drop <= 1e-5:
                 # A leg pushes (or the body is at rest): it follows the feet at once.
                 if self.tip_rate > 0.0:
                     self._impact(ta - a, tb - b)

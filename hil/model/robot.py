@@ -12,8 +12,8 @@ Loads on the cylinders (fractions of the full-pressure force, see
 * α/β of a foot on the ground carry its share of the weight (``WEIGHT_LOAD`` × share),
   which slows extension and speeds contraction; in the air only the leg's own weight.
 * γ of a foot on the ground drags the body along the carpet (``STANCE_FRICTION``,
-  opposing the motion either way) and carries its share of the weight's component
-  along the slope; in the air, only ``AIR_FRICTION``.
+  opposing the motion either way) and carries the weight's component along the slope in
+  proportion to the weight the foot carries; in the air, only ``AIR_FRICTION``.
 * δ of a foot on the ground scuffs the foot sideways (``LATERAL_FRICTION``).
 """
 
@@ -228,8 +228,8 @@ class RobotModel:
         body = self.body
         loads = self._loads
         fric = self._fric
-        n = sum(body.contact)
-        slope = SLOPE_LOAD * body.slope_sin / n if n else 0.0
+        slope_all = SLOPE_LOAD * body.slope_sin
+        share = body.share
         for i in range(4):
             va, vb, vg, vd = self._valves[i]
             if body.contact[i]:
@@ -238,6 +238,9 @@ class RobotModel:
                 loads[vb] = w
                 # Weight along the slope pushes the foot forward relative to the body
                 # (downhill is back): extension for a front leg's γ, contraction for a back's.
+                # Each stance leg carries the weight's component along the slope in
+                # proportion to the weight it carries (the foot's grip is its friction).
+                slope = slope_all * share[i]
                 loads[vg] = -slope if self._front[i] else slope
                 fric[vg] = STANCE_FRICTION
                 fric[vd] = LATERAL_FRICTION

@@ -29,7 +29,7 @@ __all__ = [
 ]
 
 POT_NOISE_COUNTS = 0.7  #: standard deviation of the pot reading, A/D counts
-BEAD_TAU_S = 0.08  #: low-pass time constant of the mercury bead's response
+BEAD_TAU_S = 0.15  #: the bead's response time: rolling ~5 mm across its gap at 5° takes ~0.11 s
 ACCEL_GAIN = 1.0  #: apparent tilt (rad) per (m/s²)/g of low-passed acceleration
 IMPACT_GAIN = 0.09  #: apparent tilt (rad) per rad/s of landing rate, at the landing
 HYSTERESIS_DEG = 1.5

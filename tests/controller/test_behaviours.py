@@ -277,3 +277,53 @@ def test_the_protect_stage_ends_at_its_timeout() -> None:
         if sub.finished is not None:
             ends.append((t, sub.finished.name, sub.finished_timed_out))
     assert ends == [(T(TMO.protect), "Protect", True)]
+
+
+def test_a_forward_restarted_in_its_cycle_does_not_push_alpha_beta_out_again() -> None:
+    sub = leg()
+    ctx = standing(0.0)
+    ctx.owed, ctx.phase, ctx.cycle = True, 0, 1
+    assert sub.step(ctx, 0) == (EF, EF, L, EF)  # the first prepare pushes α β δ out
+    ctx.tilt, ctx.corner = True, 1
+    sub.step(ctx, 1)
+    assert sub.active is not None and sub.active.name == "Balance"
+    ctx.tilt, ctx.corner = False, 0
+    out = sub.step(ctx, 2)  # Forward again, in the same cycle: only δ shifts the weight
+    assert sub.active is not None and sub.active.name == "Forward"
+    assert sub.executor.stage is not None and sub.executor.stage.name == "prepare"
+    assert out == (L, L, L, EF)
+    ctx.owed, ctx.cycle = True, 2  # a Forward of a later cycle prepares in full again
+    ctx.completed = False
+    sub.executor.clear()
+    sub.active = None
+    assert sub.step(ctx, 3) == (EF, EF, L, EF)
+
+
+def test_the_swing_ends_on_position_d_itself() -> None:
+    sub = leg()
+    ctx = standing(0.0)
+    ctx.owed, ctx.phase, ctx.cycle = True, 0, 1
+    trace(sub, ctx, T(TMO.forward_prepare) + 1)
+    t = T(TMO.forward_prepare) + 1
+    ctx.p = ROBOT.gait.d - ROBOT.gait.tolerance / 2  # within tolerance, but short of d
+    sub.step(ctx, t)
+    assert sub.executor.stage is not None and sub.executor.stage.name == "swing"
+    ctx.p, ctx.foot = ROBOT.gait.d, False
+    sub.step(ctx, t + 1)
+    assert sub.executor.stage is not None and sub.executor.stage.name == "finish"
+
+
+def test_a_stalled_backward_push_gives_up_and_the_leg_stands() -> None:
+    sub = leg()
+    ctx = standing(1.0)
+    ctx.owed, ctx.phase, ctx.cycle = True, 3, 1
+    sub.step(ctx, 0)
+    assert sub.active is not None and sub.active.name == "Backward"
+    ctx.still = T(TMO.stall) - 1  # the swing has not moved for almost the stall time
+    sub.step(ctx, 1)
+    assert sub.active is not None and sub.active.name == "Backward"
+    ctx.still = T(TMO.stall)
+    assert sub.step(ctx, 2) == (L, L, L, L)
+    assert sub.finished is not None and sub.finished.name == "Backward"
+    assert not sub.finished_timed_out  # it ended on its condition, not its timeout
+    assert sub.active is not None and sub.active.name == "Stand" and ctx.completed

@@ -299,6 +299,21 @@ def test_a_wci_too_short_for_the_steps_is_never_ideal_walking_despite_high_quali
     _, _, short = closed_loop(3000, disturb=0.0, wci_ms=350)
     assert short.walking_quality > 0.85 and set(short.cycle_states) == {1}
     _, _, fitting = closed_loop(3000, disturb=0.0, wci_ms=480)
-    assert fitting.cycle_states.count(0) > 0.9 * len(fitting.cycle_states)
+    # ideal walking once the legs have found their phases (the start-up cycles are not)
+    assert set(fitting.cycle_states[5:]) == {0}
     _, _, long = closed_loop(3000, disturb=0.0, wci_ms=600)  # legs stand too long
     assert long.walking_quality < 0.7 and set(long.cycle_states) == {1}
+
+
+def test_each_leg_counts_the_ticks_since_its_swing_last_moved() -> None:
+    ctl = Controller(ROBOT)
+    for k in range(5):
+        ctl.step(sample(k))
+    # standing still; the walking behaviours restarted the count when they took over
+    assert [c.still for c in ctl.contexts] == [4, 4, 4, 4]
+    ctl.step(sample(7))  # a jump of three samples is three ticks
+    assert [c.still for c in ctl.contexts] == [7, 7, 7, 7]
+    moved = {"LF": ROBOT.gait.a + 2 * ROBOT.gait.stall_move, "LB": ROBOT.gait.d,
+             "RF": ROBOT.gait.c, "RB": ROBOT.gait.b}
+    ctl.step(sample(8, swing=moved))
+    assert [c.still for c in ctl.contexts] == [0, 8, 8, 8]

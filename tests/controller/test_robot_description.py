@@ -131,6 +131,8 @@ def test_a_value_of_the_wrong_type_is_named(section: str, key: str, value: objec
         (("legs", "RF", "beta", "valve"), 16),
         (("inputs", "tilt_back_5"), 12),
         (("timeouts", "forward_swing"), 0),
+        (("timeouts", "stall"), 0),
+        (("gait", "stall_move"), 0.5),
     ],
 )
 def test_a_value_out_of_range_is_named(path: tuple[str, ...], value: object) -> None:
@@ -209,3 +211,10 @@ def test_errors_from_a_file_carry_its_path_and_the_root_class(tmp_path: Path) ->
     with pytest.raises(GatewayError, match=r"r\.toml: robot\.tick_hz"):
         load_robot(path)
     assert copy.deepcopy(data) == packaged()  # parsing never mutates the input
+
+
+@pytest.mark.parametrize(("section", "key"), [("timeouts", "stall"), ("gait", "stall_move")])
+def test_the_stall_settings_of_the_backward_push_are_required(section: str, key: str) -> None:
+    data = packaged()
+    del data[section][key]
+    assert error_of(data).key == f"{section}.{key}"

@@ -143,3 +143,57 @@ def test_pot_noise_is_small_and_seeded() -> None:
     b = pot_noise_table(random.Random(3))
     assert a == b
     assert max(abs(v) for v in a) < 5.0
+
+
+def test_a_foot_in_the_air_stops_against_an_obstacle_face_instead_of_climbing_it() -> None:
+    from hil.terrain import Obstacle
+
+    box = Obstacle(0.33, 0.6, -0.5, 0.5, 0.10)  # 100 mm high, just ahead of the front feet
+    body = Body(box.height, 0.0, random.Random(0))
+    body.step(feet([0.5] * 4), (0.0, 0.0), 0.005)
+    z0 = body.z
+    lifted = [0.43, 0.5, 0.5, 0.5]  # LF up 70 mm: less than the box
+    x = list(SQUARE_X)
+    x[0] = 0.305
+    for _ in range(20):  # LF swings forward (10 mm a step) into the box's face
+        x[0] += 0.01
+        body.step(feet(lifted, x), (-0.02, -0.03), 0.005)
+    assert body.against[0] and not body.contact[0]
+    assert body.z == pytest.approx(z0, abs=0.01)  # the body was not lifted onto the box
+
+
+def test_a_foot_coming_down_onto_an_obstacle_stands_on_it() -> None:
+    from hil.terrain import Obstacle
+
+    box = Obstacle(0.2, 0.4, 0.0, 0.3, 0.03)  # 30 mm under LF
+    body = Body(box.height, 0.0, random.Random(0))
+    e = [0.45, 0.5, 0.5, 0.5]
+    for _ in range(40):  # LF extends down onto the box
+        e[0] = min(0.47, e[0] + 0.001)
+        body.step(feet(e), (0.0, 0.0), 0.005)
+    assert body.contact[0] and not body.against[0]
+
+
+def test_a_leg_pushing_while_the_body_tips_does_not_throw_it_onto_a_far_plane() -> None:
+    body = Body(lambda x, y: 0.0, 0.0, random.Random(0))
+    cog = (-0.02, -0.03)  # toward RB, outside LF RF LB
+    body.step(feet([0.5] * 4), cog, 0.005)
+    e = [0.5, 0.5, 0.5, 0.43]  # RB lifted: the body starts to tip toward it
+    for _ in range(10):
+        body.step(feet(e), cog, 0.005)
+    assert body.tip_rate > 0.0
+    before = math.hypot(body.a, body.b)
+    e[1] = 0.505  # RF pushes
+    body.step(feet(e), cog, 0.005)
+    assert math.hypot(body.a, body.b) < before + 0.02 and body.falls == 0
+
+
+def test_a_short_jolt_does_not_carry_the_mercury_across_but_a_sustained_push_does() -> None:
+    sw = TiltSwitches(random.Random(0))
+    v = 0.0
+    closed = 0
+    for k in range(60):  # 1.2 m/s² for 40 ms, then coasting
+        v += 1.2 * 0.005 if k < 8 else 0.0
+        sw.update(0.0, 0.0, v, 0.0, 0.0, 0.0, 0.0, 0.005)
+        closed |= sw.state
+    assert closed == 0

@@ -130,3 +130,18 @@ def test_obstacles_far_above_the_65_mm_lift_stop_the_robot() -> None:
     assert walk("obstacles:65", 1).speed_m_min > 3.0
     high = walk("obstacles:100", 1)
     assert high.speed_m_min < 1.5 and high.falls > 0
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_flat_ground_is_walked_best_of_the_four_terrains(seed: int) -> None:
+    flat = walk("flat", seed).walking_quality
+    for terrain in ("decline", "incline", "uneven"):
+        assert walk(terrain, seed).walking_quality < flat, terrain
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_the_decline_is_walked_faster_than_flat_ground_with_more_balancing(seed: int) -> None:
+    # thesis 6.2.2: about 10 m/min downhill (gravity helps the strides), more Balance
+    flat, decline = walk("flat", seed), walk("decline", seed)
+    assert decline.speed_m_min > 1.05 * flat.speed_m_min
+    assert share(decline, "Balance") > 5 * share(flat, "Balance")
