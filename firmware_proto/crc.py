@@ -27,6 +27,9 @@ def _make_table16(t: tuple[int, ...]) -> tuple[int, ...]:
 
 
 TABLE16 = _make_table16(TABLE)
+# Four bytes per step: the register after the low half-word of a 32-bit word and 16 more
+# zero bits.  The high half-word is then exactly TABLE16 (zeros move it down untouched).
+TABLE32_LO = tuple(TABLE16[t & 0xFFFF] ^ (t >> 16) for t in TABLE16)
 
 
 def crc32c_bytewise(data: bytes, crc: int = 0) -> int:
@@ -41,15 +44,18 @@ def crc32c_bytewise(data: bytes, crc: int = 0) -> int:
 def crc32c(data: bytes, crc: int = 0) -> int:
     """CRC-32C of ``data``; pass a previous result as ``crc`` to continue it.
 
-    Consumes two bytes per step through a 65536-entry table (about twice the speed of
-    :func:`crc32c_bytewise` in CPython, same result).
+    Consumes four bytes per step through two 65536-entry tables (about four times the
+    speed of :func:`crc32c_bytewise` in CPython, same result).
     """
     c = crc ^ 0xFFFFFFFF
     n = len(data)
-    t16 = TABLE16
-    if n >= 2:
-        for w in memoryview(data[: n & ~1]).cast("H"):
-            c = t16[(c ^ w) & 0xFFFF] ^ (c >> 16)
-    if n & 1:
-        c = TABLE[(c ^ data[-1]) & 0xFF] ^ (c >> 8)
+    lo, hi = TABLE32_LO, TABLE16
+    whole = n & ~3
+    if whole:
+        for w in memoryview(data[:whole]).cast("I"):
+            x = c ^ w
+            c = lo[x & 0xFFFF] ^ hi[x >> 16]
+    t = TABLE
+    for b in data[whole:]:
+        c = t[(c ^ b) & 0xFF] ^ (c >> 8)
     return c ^ 0xFFFFFFFF
