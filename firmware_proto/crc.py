@@ -5,6 +5,8 @@ Check value: ``crc32c(b"123456789") == 0xE3069283``.
 
 from __future__ import annotations
 
+import sys
+
 POLY = 0x82F63B78
 
 
@@ -29,6 +31,7 @@ def _make_table16(t: tuple[int, ...]) -> tuple[int, ...]:
 TABLE16 = _make_table16(TABLE)
 # Four bytes per step: the register after the low half-word of a 32-bit word and 16 more
 # zero bits.  The high half-word is then exactly TABLE16 (zeros move it down untouched).
+_LITTLE = sys.byteorder == "little"  # the word-wise path reads native 32-bit words
 TABLE32_LO = tuple(TABLE16[t & 0xFFFF] ^ (t >> 16) for t in TABLE16)
 
 
@@ -47,6 +50,8 @@ def crc32c(data: bytes, crc: int = 0) -> int:
     Consumes four bytes per step through two 65536-entry tables (about four times the
     speed of :func:`crc32c_bytewise` in CPython, same result).
     """
+    if not _LITTLE:
+        return crc32c_bytewise(data, crc)
     c = crc ^ 0xFFFFFFFF
     n = len(data)
     lo, hi = TABLE32_LO, TABLE16
