@@ -238,6 +238,12 @@ def build_leg(robot: RobotDescription, leg: LegDescription) -> Subsumption[LegCo
 
     # ---- hooks: the walking behaviours settle the CPP's "fired" latch of their cycle
     def walk_start(c: LegContext) -> None:
+        # A walking behaviour resumed in its own cycle (after Balance or LegDown) is the
+        # same push going on: it keeps its stall timer.  Restarting the timer at every
+        # interruption let a push that Balance interrupts every few ticks (uphill) never
+        # be judged stalled, so a leg without the strength to push never stood.
+        if c.started_cycle == c.cycle:
+            return
         c.started_cycle = c.cycle
         c.p_ref = c.p
         c.still = 0

@@ -299,6 +299,35 @@ def test_a_forward_restarted_in_its_cycle_does_not_push_alpha_beta_out_again() -
     assert sub.step(ctx, 3) == (EF, EF, L, EF)
 
 
+def test_a_backward_push_resumed_after_balance_in_its_cycle_keeps_its_stall_timer() -> None:
+    sub = leg()
+    ctx = standing(1.0)
+    ctx.owed, ctx.phase, ctx.cycle = True, 3, 1
+    sub.step(ctx, 0)
+    assert sub.active is not None and sub.active.name == "Backward"
+    ctx.still = T(TMO.stall) - 2  # the push has hardly moved the swing for a while
+    ctx.tilt, ctx.corner = True, 1
+    sub.step(ctx, 1)
+    assert sub.active is not None and sub.active.name == "Balance"
+    ctx.tilt, ctx.corner = False, 0
+    sub.step(ctx, 2)  # the same cycle's push goes on ...
+    assert sub.active is not None and sub.active.name == "Backward"
+    assert ctx.still == T(TMO.stall) - 2  # ... with its stall timer, not a fresh one
+    ctx.still = T(TMO.stall)
+    assert sub.step(ctx, 3) == (L, L, L, L)
+    assert sub.active is not None and sub.active.name == "Stand"
+
+
+def test_a_backward_push_of_a_new_cycle_starts_a_fresh_stall_timer() -> None:
+    sub = leg()
+    ctx = standing(1.0)
+    ctx.owed, ctx.phase, ctx.cycle = True, 3, 1
+    ctx.still = T(TMO.stall) - 2
+    sub.step(ctx, 0)
+    assert sub.active is not None and sub.active.name == "Backward"
+    assert ctx.still == 0 and ctx.p_ref == 1.0
+
+
 def test_the_swing_ends_on_position_d_itself() -> None:
     sub = leg()
     ctx = standing(0.0)

@@ -145,3 +145,11 @@ def test_the_decline_is_walked_faster_than_flat_ground_with_more_balancing(seed:
     flat, decline = walk("flat", seed), walk("decline", seed)
     assert decline.speed_m_min > 1.05 * flat.speed_m_min
     assert share(decline, "Balance") > 5 * share(flat, "Balance")
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_the_incline_makes_the_legs_stand_more_than_flat_ground(seed: int) -> None:
+    # thesis 6.2.2: uphill "the robot does not have enough strength ... resulting in the
+    # Stand behaviour": the heavily loaded stance pushes stall and the leg stands
+    incline, flat = walk("incline", seed), walk("flat", seed)
+    assert share(incline, "Stand") > 1.15 * share(flat, "Stand")
