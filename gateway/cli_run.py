@@ -12,15 +12,14 @@ from __future__ import annotations
 import argparse
 import sys
 import time
-from collections import Counter
 from pathlib import Path
 from typing import Any
 
-from firmware_proto.messages import Config, State
+from firmware_proto.messages import Config
 from gateway.exceptions import GatewayError
 from gateway.link import SerialLink
 from gateway.recorder import SessionRecorder
-from gateway.runner import GatewayRunner, RunnerConfig, RunSummary, StepResultLike
+from gateway.runner import GatewayRunner, RunnerConfig, RunSummary
 
 #: USB VID:PID of Arduino Mega 2560 boards (genuine and common clones' CDC bridges).
 ROBOT_USB_IDS = {(0x2341, 0x0042), (0x2341, 0x0010), (0x2A03, 0x0042), (0x2341, 0x0242)}
@@ -36,24 +35,6 @@ def find_robot_port() -> str | None:
         if p.vid is not None and (p.vid, p.pid) in ROBOT_USB_IDS:
             return str(p.device)
     return None
-
-
-class TallyingController:
-    """Wraps the controller and counts each leg's Table 6.1 codes as the loop runs."""
-
-    def __init__(self, inner: Any) -> None:
-        self.inner = inner
-        self.counts: list[Counter[int]] = [Counter() for _ in range(4)]
-        self.walking = 0
-        self.total = 0
-
-    def step(self, state: State) -> StepResultLike:
-        result: StepResultLike = self.inner.step(state)
-        for i, leg in enumerate(result.observation.legs):
-            self.counts[i][leg.code] += 1
-            self.total += 1
-            self.walking += int(1 <= leg.code <= 4)
-        return result
 
 
 def register(sub: Any) -> None:
@@ -107,7 +88,6 @@ def run(args: argparse.Namespace) -> int:
         log_path = Path(args.log)
     try:
         controller = Controller(robot, wci_ms=args.wci, learn=args.learn or None, seed=args.seed)
-        tally = TallyingController(controller)
         link = SerialLink.open(url, baudrate=args.baud)
     except (GatewayError, ValueError) as exc:
         print(f"fourphase run: {exc}", file=sys.stderr)
@@ -123,7 +103,7 @@ def run(args: argparse.Namespace) -> int:
                         "duration_s": args.duration}})
         config = RunnerConfig(session=args.session, duration_s=args.duration,
                               device=Config(rate_hz=robot.tick_hz))
-        runner = GatewayRunner(link, tally, recorder, config,
+        runner = GatewayRunner(link, controller, recorder, config,
                                progress=None if args.quiet else _progress)
         print(f"running {args.duration:g} s on {url} at {robot.tick_hz} Hz"
               + (f", logging to {log_path}" if log_path else ""), flush=True)
@@ -141,7 +121,7 @@ def run(args: argparse.Namespace) -> int:
             recorder.close(summary.to_dict() if summary is not None else None)
     if summary is not None:
         summary.log = str(log_path) if log_path else None
-        _print_summary(summary, tally)
+        _print_summary(summary, controller)
         if plant_note:
             print(plant_note)
     return code
@@ -167,7 +147,7 @@ def _robot_text(path: Path | None) -> str:
     return (files("gateway") / "robots" / "peng2006.toml").read_text(encoding="utf-8")
 
 
-def _print_summary(s: RunSummary, tally: TallyingController) -> None:
+def _print_summary(s: RunSummary, controller: Any) -> None:
     print(f"\nsession on {s.url}: {s.stop_reason}, {s.wall_s:.1f} s")
     print(f"  samples {s.samples}, answered {s.answered}, skipped {s.skipped}, lost {s.lost},"
           f" device-late {s.late}, degraded to Stand {s.degraded}")
@@ -179,11 +159,12 @@ def _print_summary(s: RunSummary, tally: TallyingController) -> None:
         print(f"  device counters: crc {c['crc_errors']}, framing {c['framing_errors']},"
               f" late {c['late_cmds']}, watchdog trips {c['wdt_trips']},"
               f" rejected {c['rejected_cmds']}")
-    if tally.total:
-        print(f"  walking quality {100 * tally.walking / tally.total:.1f} %"
+    if any(controller.counts):
+        print(f"  walking quality {100 * controller.walking_quality:.1f} %"
               " (Forward + Backward share of all behaviour ticks)")
-        for leg, counts in zip(("LF", "RF", "LB", "RB"), tally.counts, strict=True):
-            parts = ", ".join(f"{CODE_NAMES.get(k, k)} {v}" for k, v in sorted(counts.items()))
+        for leg, counts in zip(("LF", "RF", "LB", "RB"), controller.leg_counts, strict=True):
+            parts = ", ".join(f"{CODE_NAMES.get(k, f'code {k}')} {v}"
+                              for k, v in enumerate(counts) if v)
             print(f"  {leg}: {parts}")
     if s.log:
         print(f"  session log: {s.log}")

@@ -153,7 +153,8 @@ class Controller:
         self._obs_cache: tuple[dict[tuple[object, ...], LegObservation], ...] = tuple(
             {} for _ in self.legs
         )
-        self.counts = [0] * 9  #: leg-ticks per table 6.1 code (index = code)
+        #: per leg (LF, RF, LB, RB), ticks per table 6.1 code (index = code)
+        self.leg_counts: tuple[list[int], ...] = tuple([0] * 9 for _ in self.legs)
         self._cycle_walk = 0
         self._cycle_total = 0
         self._cycle_assist = False
@@ -166,6 +167,11 @@ class Controller:
     def wci_ms(self) -> int:
         """The walking cycle interval in force (ms)."""
         return self._wci_ms
+
+    @property
+    def counts(self) -> list[int]:
+        """Leg-ticks per table 6.1 code over all legs (index = code), from :attr:`leg_counts`."""
+        return [sum(col) for col in zip(*self.leg_counts, strict=True)]
 
     @property
     def walking_quality(self) -> float:
@@ -257,9 +263,8 @@ class Controller:
         obs_legs = []
         walk = 0
         assist = False
-        counts = self.counts
-        for sub, ctx, io, cache in zip(
-            self.legs, self.contexts, self._io, self._obs_cache, strict=True
+        for sub, ctx, io, cache, counts in zip(
+            self.legs, self.contexts, self._io, self._obs_cache, self.leg_counts, strict=True
         ):
             ai, xm, xs = io.adc, io.x_min, io.x_scale
             a = (adc[ai[0]] - xm[0]) * xs[0]
