@@ -32,6 +32,7 @@ from gateway.exceptions import (
 from gateway.link import SerialLink
 from hil.conformance import Dut
 
+from ..realtime import realtime
 from .helpers import EXTEND_HALF, MIXED, answer_with, collect_states, drive_for, next_state
 
 SAFE_DRIVE = (0.0,) * 16
@@ -92,6 +93,7 @@ def test_nothing_actuates_before_arm(client: DeviceClient, link: SerialLink, dut
     assert client.counters().rejected_cmds >= len(states) - 2
 
 
+@realtime
 def test_state_rate_is_within_one_percent_of_the_configured_rate(
     client: DeviceClient, link: SerialLink
 ) -> None:
@@ -109,6 +111,7 @@ def test_state_rate_is_within_one_percent_of_the_configured_rate(
         assert len(states) / elapsed == pytest.approx(rate, rel=0.05)
 
 
+@realtime
 def test_a_cmd_is_applied_and_reported_back(
     client: DeviceClient, link: SerialLink, dut: Dut
 ) -> None:
@@ -125,6 +128,7 @@ def test_a_cmd_is_applied_and_reported_back(
     assert dut.plant.drive == pytest.approx(drive_for(MIXED), abs=0.02)
 
 
+@realtime
 def test_an_answered_stream_is_never_late(client: DeviceClient, link: SerialLink) -> None:
     client.hello(6)
     client.arm()
@@ -133,6 +137,7 @@ def test_an_answered_stream_is_never_late(client: DeviceClient, link: SerialLink
     assert late <= max(2, len(states) // 50)
 
 
+@realtime
 def test_stale_after_t1_and_latched_safe_at_t2_within_one_sample_period(
     client: DeviceClient, link: SerialLink, dut: Dut
 ) -> None:

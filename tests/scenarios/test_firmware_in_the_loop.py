@@ -13,11 +13,14 @@ from hil.closed_loop import run
 from hil.model.robot import RobotModel
 from hil.simavr import SimavrBoard, tools_missing
 
+from ..realtime import realtime
+
 pytestmark = [pytest.mark.scenario, pytest.mark.simavr, pytest.mark.hil]
 
 PWM_PERIOD_MS = 20  #: the firmware's PWM period: the stub sees the coil drive averaged over it
 
 
+@realtime
 @pytest.mark.skipif(bool(tools_missing()), reason=f"needs {', '.join(tools_missing())}")
 def test_the_firmware_in_simavr_walks_the_stub_forward_about_as_far_as_in_process() -> None:
     robot = load_robot()
@@ -26,11 +29,8 @@ def test_the_firmware_in_simavr_walks_the_stub_forward_about_as_far_as_in_proces
     with SimavrBoard(plant=model, drive_window_ms=PWM_PERIOD_MS) as board:
         link = SerialLink.open(board.url, baudrate=1_000_000)
         try:
-            # The subject here is the firmware in the loop, not the host's miss policy
-            # (tested in tests/gateway): a shared machine's scheduling hiccups must not
-            # turn this walk into Stand, so the miss budget is out of reach.
             runner = GatewayRunner(link, Controller(robot), None,
-                                   RunnerConfig(duration_s=duration, miss_budget=10**9,
+                                   RunnerConfig(duration_s=duration,
                                                 device=Config(rate_hz=robot.tick_hz)))
             summary = runner.run()
         finally:

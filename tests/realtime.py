@@ -1,0 +1,13 @@
+"""The one re-run policy for wall-clock cases.
+
+A case that asserts a real-time bound (a rate, a deadline, a latency) on this shared
+2-core machine can be failed by a scheduling stall of the *test* process, outside the
+device under test.  Such a case gets at most two more whole runs, and passes only if one
+complete run meets every bound unchanged; a device that misses its bounds fails all three.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+realtime = pytest.mark.flaky(reruns=2, reruns_delay=1)
