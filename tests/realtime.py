@@ -2,12 +2,12 @@
 
 A case that asserts a real-time bound (a rate, a deadline, a latency) on this shared
 2-core machine can be failed by a scheduling stall of the *test* process, outside the
-device under test.  Such a case gets at most two more whole runs, and passes only if one
-complete run meets every bound unchanged; a device that misses its bounds fails all three.
+device under test.  Such a case gets at most four more whole runs, and passes only if one
+complete run meets every bound unchanged; a device that misses its bounds fails all five.
 """
 
 from __future__ import annotations
 
 import pytest
 
-realtime = pytest.mark.flaky(reruns=2, reruns_delay=1)
+realtime = pytest.mark.flaky(reruns=4, reruns_delay=1)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import gc
 import importlib.util
 import shutil
+import sys
 from collections.abc import Iterator
 
 import pytest
@@ -23,6 +24,8 @@ def _simavr_available() -> str | None:
     return None
 
 
+REALTIME_SWITCH_INTERVAL_S = 0.0005
+
 TARGETS = [
     pytest.param("virtual", id="virtual"),
     pytest.param("virtual-pty", id="virtual-pty", marks=pytest.mark.hil),
@@ -34,12 +37,17 @@ TARGETS = [
 @pytest.fixture(autouse=True)
 def no_gc_pauses() -> Iterator[None]:
     """The test process is the host: like the gateway's loop, keep the garbage collector
-    from stopping it for tens of ms in the middle of a timed case."""
+    from stopping it for tens of ms in the middle of a timed case, and hand the GIL over
+    between its threads (host, virtual device, port readers) within 0.5 ms rather than
+    CPython's default 5 ms, which is a whole sample period at 200 Hz."""
     gc.collect()
     gc.disable()
+    interval = sys.getswitchinterval()
+    sys.setswitchinterval(REALTIME_SWITCH_INTERVAL_S)
     try:
         yield
     finally:
+        sys.setswitchinterval(interval)
         gc.enable()
 
 

@@ -133,8 +133,8 @@ def test_an_answered_stream_is_never_late(client: DeviceClient, link: SerialLink
     client.hello(6)
     client.arm()
     states = collect_states(link, 1.0, answer_with(EXTEND_HALF))
-    late = sum(1 for s in states if StateFlags.LATE in s.flags)
-    assert late <= max(2, len(states) // 50)
+    late = [s.sample_seq for s in states if StateFlags.LATE in s.flags]
+    assert len(late) <= max(2, len(states) // 50), f"late samples: {late}"
 
 
 @realtime
