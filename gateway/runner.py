@@ -12,6 +12,7 @@ Every exit path disarms the device (best effort; its watchdog makes it safe anyw
 from __future__ import annotations
 
 import gc
+import sys
 import time
 from collections import deque
 from collections.abc import Callable
@@ -59,6 +60,7 @@ class RunnerConfig:
     miss_budget: int = 10  #: skipped + late samples in the window before degrading
     link_loss_s: float = 0.5
     handshake_timeout_s: float = 2.0
+    switch_interval_s: float = 0.0005  #: GIL hand-over bound while the loop runs
     gc_every: int = 20  #: answered samples between the loop's own young-generation collections
 
 
@@ -169,11 +171,16 @@ class GatewayRunner:
             gc.freeze()
             gc_was_enabled = gc.isenabled()
             gc.disable()
+            # Port reader threads (CAN, an in-process device) get the GIL within
+            # switch_interval_s instead of CPython's 5 ms, a whole period at 200 Hz.
+            interval = sys.getswitchinterval()
+            sys.setswitchinterval(cfg.switch_interval_s)
             try:
                 self.client.arm()
                 self._event("armed")
                 s.stop_reason = self._loop(start)
             finally:
+                sys.setswitchinterval(interval)
                 if gc_was_enabled:
                     gc.enable()
                 gc.unfreeze()
