@@ -122,6 +122,7 @@ class GaitDescription:
     delta_neutral: float  #: δ stroke of the neutral posture
     safe_swing: float  #: swing position p of the Protect "safe" posture
     stall_move: float  #: a push that moves the swing less than this in ``timeouts.stall`` stalled
+    push_rate: float  #: swing fraction per second a Backward push is paced to (closed loop)
 
     @property
     def positions(self) -> tuple[float, float, float, float]:
@@ -374,6 +375,7 @@ def parse_robot(data: Mapping[str, Any]) -> RobotDescription:
         delta_neutral=t.get_float("delta_neutral", 0.0, 1.0),
         safe_swing=t.get_float("safe_swing", 0.0, 1.0),
         stall_move=t.get_float("stall_move", 0.001, 0.2),
+        push_rate=t.get_float("push_rate", 0.05, 10.0),
     )
     t.done()
     _order(t, ("a", "b", "c", "d"), gait.positions)

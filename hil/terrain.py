@@ -5,12 +5,14 @@ walking direction, ``y`` to the left); the robot starts at ``x = 0`` walking tow
 
 * ``flat``: the laboratory floor.
 * ``incline``: a 3.5° slope up in the walking direction; ``decline``: 5.0° down.
-* ``uneven``: flat floor with books and irregular articles under the carpet, at most
-  31 mm high; the layout is drawn from a seed, cell by cell, so any walking distance is
-  covered and the same seed gives the same floor.
-* ``slope:DEG`` (positive up, negative down) and ``obstacles:MM`` (uneven ground with
-  obstacles up to MM millimetres) to search for the limits (thesis: incline 5.1°,
-  decline 8.3°, obstacles 65 mm).
+* ``uneven``: flat floor strewn with books and irregular articles under the carpet, at
+  most 31 mm high, 3-5 of them in every 0.5 m of a 1 m wide walking lane, so the feet
+  meet them on most steps (thesis fig. 6.1-d); the layout is drawn from a seed, cell by
+  cell, so any walking distance is covered and the same seed gives the same floor.
+* ``slope:DEG`` (positive up, negative down) and ``obstacles:MM`` to search for the limits
+  (thesis: incline 5.1°, decline 8.3°, obstacles 65 mm).  The obstacle course of the
+  limit search is sparser, as the thesis's was (12 obstacles on a 3.5 m × 5.4 m floor):
+  1-3 obstacles in every 0.5 m of a 2 m wide strip, which the feet meet now and then.
 
 :func:`parse_terrain` turns a specification string into a terrain, with clear errors.
 """
@@ -41,7 +43,9 @@ MAX_SLOPE_DEG = 30.0  #: beyond this a "slope" is a wall for a 16 kg walker
 MAX_OBSTACLE_MM = 200.0  #: higher than the robot's knees
 
 _CELL_M = 0.5  #: obstacle layout cell (fore-aft) of the uneven ground
-_STRIP_M = 1.0  #: obstacles lie within |y| <= this of the walking line
+_STRIP_M = 1.0  #: obstacles of the limit search lie within |y| <= this of the walking line
+_UNEVEN_PER_CELL = (3, 5)  #: objects per cell of the thesis's uneven ground
+_UNEVEN_STRIP_M = 0.5  #: ... within |y| <= this (the feet are 0.36 m apart)
 _EDGE_M = 0.03  #: the carpet drapes over an obstacle edge over this width
 
 
@@ -102,11 +106,20 @@ class Obstacle:
 class UnevenGround(Terrain):
     """Flat floor with obstacles of height up to ``max_mm`` laid out from ``seed``.
 
-    Each 0.5 m cell along the walking direction holds 1-3 obstacles (books, boxes) of
-    0.10-0.30 m side, 30 %-100 % of the maximum height, within 1 m of the walking line.
+    Each 0.5 m cell along the walking direction holds ``per_cell`` (inclusive range)
+    obstacles (books, boxes) of 0.10-0.30 m side, 30 %-100 % of the maximum height,
+    within ``strip_m`` of the walking line.  The defaults are the limit search's course;
+    ``parse_terrain("uneven")`` lays the denser floor of thesis 6.1.
     """
 
-    def __init__(self, max_mm: float = UNEVEN_MAX_MM, seed: int = 0, name: str = "") -> None:
+    def __init__(
+        self,
+        max_mm: float = UNEVEN_MAX_MM,
+        seed: int = 0,
+        name: str = "",
+        per_cell: tuple[int, int] = (1, 3),
+        strip_m: float = _STRIP_M,
+    ) -> None:
         if not 0.0 < max_mm <= MAX_OBSTACLE_MM:
             raise TerrainSpecError(
                 f"obstacle height must be in (0, {MAX_OBSTACLE_MM:g}] mm, got {max_mm:g}"
@@ -114,6 +127,13 @@ class UnevenGround(Terrain):
         self.max_m = max_mm / 1000.0
         self.seed = seed
         self.name = name or f"obstacles:{max_mm:g}"
+        if not 0 <= per_cell[0] <= per_cell[1] or not 0.3 <= strip_m <= 5.0:
+            raise TerrainSpecError(
+                f"obstacle layout needs 0 <= min <= max objects per cell and a 0.3-5 m strip, "
+                f"got {per_cell} and {strip_m:g} m"
+            )
+        self.per_cell = per_cell
+        self.strip_m = strip_m
         self._cells: dict[int, tuple[Obstacle, ...]] = {}
 
     def _cell(self, k: int) -> tuple[Obstacle, ...]:
@@ -121,11 +141,12 @@ class UnevenGround(Terrain):
         if cell is None:
             rng = random.Random(f"uneven:{self.seed}:{k}")
             obs = []
-            for _ in range(rng.randint(1, 3)):
+            strip = self.strip_m
+            for _ in range(rng.randint(*self.per_cell)):
                 w = rng.uniform(0.10, 0.30)
                 d = rng.uniform(0.10, 0.30)
                 x0 = k * _CELL_M + rng.uniform(0.0, _CELL_M - w)
-                y0 = rng.uniform(-_STRIP_M, _STRIP_M - d)
+                y0 = rng.uniform(-strip, strip - d)
                 obs.append(Obstacle(x0, x0 + w, y0, y0 + d, self.max_m * rng.uniform(0.3, 1.0)))
             cell = tuple(obs)
             self._cells[k] = cell
@@ -170,7 +191,9 @@ def parse_terrain(spec: str, seed: int = 0) -> Terrain:
     if s == "decline":
         return Slope(-DECLINE_DEG, name="decline")
     if s == "uneven":
-        return UnevenGround(UNEVEN_MAX_MM, seed, name="uneven")
+        return UnevenGround(
+            UNEVEN_MAX_MM, seed, name="uneven", per_cell=_UNEVEN_PER_CELL, strip_m=_UNEVEN_STRIP_M
+        )
     kind, sep, arg = s.partition(":")
     if sep and kind in ("slope", "obstacles"):
         try:

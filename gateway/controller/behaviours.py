@@ -79,8 +79,10 @@ class LegContext:
         "owed",
         "p",
         "p_ref",
+        "p_start",
         "phase",
         "protect",
+        "pushed",
         "started_cycle",
         "still",
         "tilt",
@@ -103,6 +105,8 @@ class LegContext:
         self.p = 0.0  #: swing position (0 = a, 1 = d)
         self.p_ref = 0.0  #: swing position when it last moved by ``gait.stall_move``
         self.still = 0  #: ticks since the swing last moved by ``gait.stall_move``
+        self.p_start = 0.0  #: swing position when this cycle's walking behaviour started
+        self.pushed = 0  #: ticks since this cycle's walking behaviour started
 
 
 def _valve(mode: ValveMode, duty: int) -> Valve:
@@ -167,12 +171,22 @@ def build_leg(robot: RobotDescription, leg: LegDescription) -> Subsumption[LegCo
     # ---- Backward@phase: one unit back, target c (phase 3), b (phase 2), a (phase 1)
     stall = tk(tmo.stall)
 
+    # The push is paced (the thesis's PWM closed loop, fig. 3.4): γ drives at half duty only
+    # while the swing lags a reference that moves back at ``gait.push_rate`` from where the
+    # push started, and locks while it is ahead.  So a push that gravity helps (downhill)
+    # does not finish early and stand; a push that cannot keep the pace (uphill, a leg
+    # carrying much of the weight) just lags it, and stalls when it has no strength left.
+    pace = gait.push_rate / robot.tick_hz  # swing fraction per tick
+
     def backward(phase: int, target: float) -> Program[LegContext, Out]:
         lo, hi = target - tol, target + tol
 
         def out(c: LegContext) -> Out:
             p = c.p
-            g = back_half if p > hi else fwd_half if p < lo else L
+            if p > hi:
+                g = back_half if p > c.p_start - pace * (c.pushed + 1) else L
+            else:
+                g = fwd_half if p < lo else L
             if c.foot:
                 return (L, L, g, L)
             return (EH, EH, g, L)
@@ -246,7 +260,9 @@ def build_leg(robot: RobotDescription, leg: LegDescription) -> Subsumption[LegCo
             return
         c.started_cycle = c.cycle
         c.p_ref = c.p
+        c.p_start = c.p
         c.still = 0
+        c.pushed = 0
 
     def walk_finish(c: LegContext, timed_out: bool) -> None:
         # ended (by its conditions or a timeout) in the cycle that scheduled it

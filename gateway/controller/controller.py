@@ -282,6 +282,7 @@ class Controller:
                 ctx.still = 0
             else:
                 ctx.still += dt
+            ctx.pushed += dt
             ctx.foot = (di & io.foot) != 0
             ctx.tilt = tilt
             lo, hi = io.low, io.high

@@ -43,8 +43,8 @@ __all__ = ["AIR_FRICTION", "STANCE_FRICTION", "WEIGHT_LOAD", "ModelSnapshot", "R
 
 WEIGHT_LOAD = 0.85  #: α/β load of a leg carrying the whole robot
 LEG_WEIGHT_LOAD = 0.03  #: α/β load of a leg in the air (its own weight)
-STANCE_FRICTION = 0.44  #: γ load of a stance leg dragging the body on the carpet
-SLOPE_LOAD = 2.0  #: γ load per unit sin(slope) of the weight along the slope (all stance legs)
+STANCE_FRICTION = 0.35  #: γ load of a stance leg dragging the body on the carpet
+SLOPE_LOAD = 5.3  #: γ load per unit sin(slope) of the weight along the slope (all stance legs)
 AIR_FRICTION = 0.05  #: γ / δ load of a leg in the air
 LATERAL_FRICTION = 0.30  #: δ load of a foot on the ground
 MAX_SUBSTEP_S = 0.005  #: integration step
