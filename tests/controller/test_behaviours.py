@@ -119,6 +119,22 @@ def test_backward_moves_one_unit_back_with_the_foot_on_the_ground(
     assert sub.finished is not None and sub.finished.name == "Backward" and ctx.completed
 
 
+@pytest.mark.parametrize(("leg_name", "back"), [("LF", CH), ("LB", EH)])
+def test_a_backward_push_keeps_its_pace_locking_while_ahead_and_driving_while_behind(
+    leg_name: str, back: Valve
+) -> None:
+    pace = ROBOT.gait.push_rate / ROBOT.tick_hz  # swing fraction per tick
+    sub = leg(leg_name)
+    ctx = standing(1.0, leg_name)
+    ctx.owed, ctx.phase = True, 3
+    assert sub.step(ctx, 0) == (L, L, back, L)  # drives from its first tick
+    ctx.pushed, ctx.p = 1, 1.0 - 10 * pace  # gravity helped: far ahead of the pace
+    assert sub.step(ctx, 1) == (L, L, L, L)
+    ctx.pushed = 20  # the pace has caught up and passed it
+    assert sub.step(ctx, 2) == (L, L, back, L)
+    assert sub.active is not None and sub.active.name == "Backward" and not ctx.completed
+
+
 @pytest.mark.parametrize(
     ("corner", "out"), [(1, (EH, EH, L, L)), (-1, (CH, CH, L, L)), (0, (L, L, L, L))]
 )

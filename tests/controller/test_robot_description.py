@@ -133,6 +133,7 @@ def test_a_value_of_the_wrong_type_is_named(section: str, key: str, value: objec
         (("timeouts", "forward_swing"), 0),
         (("timeouts", "stall"), 0),
         (("gait", "stall_move"), 0.5),
+        (("gait", "push_rate"), 0.0),
     ],
 )
 def test_a_value_out_of_range_is_named(path: tuple[str, ...], value: object) -> None:

@@ -28,6 +28,25 @@ def test_uneven_ground_has_obstacles_up_to_31_mm_on_the_walking_line() -> None:
     assert sum(h > 0 for h in heights) > 0.05 * len(heights)
 
 
+def test_the_uneven_floor_is_strewn_more_densely_than_the_limit_course() -> None:
+    # thesis 6.1: books and articles under the carpet on the feet's path; the limit
+    # search (thesis 6.2.2) had 12 obstacles on a 3.5 m x 5.4 m floor
+    def covered(g: Terrain) -> float:
+        pts = [(x * 0.01, y * 0.03) for x in range(0, 1000) for y in range(-6, 7)]
+        return sum(g.height(x, y) > 0 for x, y in pts) / len(pts)
+
+    for seed in (1, 2, 3):
+        uneven, course = parse_terrain("uneven", seed), parse_terrain("obstacles:31", seed)
+        assert covered(uneven) > 2 * covered(course)
+
+
+def test_an_impossible_obstacle_layout_is_refused() -> None:
+    with pytest.raises(TerrainSpecError, match="objects per cell"):
+        UnevenGround(31, per_cell=(3, 1))
+    with pytest.raises(TerrainSpecError, match="strip"):
+        UnevenGround(31, strip_m=0.0)
+
+
 def test_the_obstacle_layout_is_seeded() -> None:
     a = UnevenGround(31, seed=1).obstacles(0, 5)
     assert a == UnevenGround(31, seed=1).obstacles(0, 5)
