@@ -121,7 +121,7 @@ class GaitDescription:
     stance: float  #: α/β stroke of the neutral standing leg
     delta_neutral: float  #: δ stroke of the neutral posture
     safe_swing: float  #: swing position p of the Protect "safe" posture
-    stall_move: float  #: a push that moves the swing less than this in ``timeouts.stall`` stalled
+    stall_move: float  #: a push driven ``timeouts.stall`` moving the swing less than this stalled
     push_rate: float  #: swing fraction per second a Backward push is paced to (closed loop)
 
     @property

@@ -104,7 +104,7 @@ class LegContext:
         self.d = 0.0  #: δ stroke fraction
         self.p = 0.0  #: swing position (0 = a, 1 = d)
         self.p_ref = 0.0  #: swing position when it last moved by ``gait.stall_move``
-        self.still = 0  #: ticks since the swing last moved by ``gait.stall_move``
+        self.still = 0  #: ticks γ was driven since the swing last moved by ``gait.stall_move``
         self.p_start = 0.0  #: swing position when this cycle's walking behaviour started
         self.pushed = 0  #: ticks since this cycle's walking behaviour started
 

@@ -280,7 +280,9 @@ class Controller:
             if dp > stall_move or dp < -stall_move:
                 ctx.p_ref = p
                 ctx.still = 0
-            else:
+            elif cmd[io.valves[2]].mode is not ValveMode.LOCK:
+                # Only the ticks γ was driven (last tick's command) count toward a stall:
+                # a push held by its pace or interrupted by Balance / LegDown is not weak.
                 ctx.still += dt
             ctx.pushed += dt
             ctx.foot = (di & io.foot) != 0

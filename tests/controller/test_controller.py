@@ -305,15 +305,38 @@ def test_a_wci_too_short_for_the_steps_is_never_ideal_walking_despite_high_quali
     assert long.walking_quality < 0.7 and set(long.cycle_states) == {1}
 
 
-def test_each_leg_counts_the_ticks_since_its_swing_last_moved() -> None:
+def test_each_leg_counts_the_ticks_its_push_drove_without_moving_the_swing() -> None:
     ctl = Controller(ROBOT)
     for k in range(5):
         ctl.step(sample(k))
-    # standing still; the walking behaviours restarted the count when they took over
-    assert [c.still for c in ctl.contexts] == [4, 4, 4, 4]
+    # Standing still; the walking behaviours restarted the count when they took over.
+    # LF's Forward prepare holds γ locked, so its count does not run; the pushes' does.
+    assert [c.still for c in ctl.contexts] == [0, 4, 4, 4]
     ctl.step(sample(7))  # a jump of three samples is three ticks
-    assert [c.still for c in ctl.contexts] == [7, 7, 7, 7]
-    moved = {"LF": ROBOT.gait.a + 2 * ROBOT.gait.stall_move, "LB": ROBOT.gait.d,
+    assert [c.still for c in ctl.contexts] == [0, 7, 7, 7]
+    moved = {"LF": ROBOT.gait.a, "LB": ROBOT.gait.d - 2 * ROBOT.gait.stall_move,
              "RF": ROBOT.gait.c, "RB": ROBOT.gait.b}
     ctl.step(sample(8, swing=moved))
-    assert [c.still for c in ctl.contexts] == [0, 8, 8, 8]
+    assert [c.still for c in ctl.contexts] == [0, 8, 0, 8]  # LF RF LB RB: LB moved
+
+
+def test_a_push_held_by_balance_is_not_judged_stalled_but_a_weak_one_is() -> None:
+    ctl = Controller(ROBOT)
+    stall = ROBOT.ticks(ROBOT.timeouts.stall)
+    tilt = 1 << ROBOT.inputs.tilt_back_5
+    seq = 0
+    for _ in range(3):  # the pushes start
+        ctl.step(sample(seq))
+        seq += 1
+    for _ in range(stall + 20):  # a long Balance: every γ locked, nothing moves
+        obs = ctl.step(sample(seq, di=tilt)).observation
+        seq += 1
+        assert {leg.behaviour for leg in obs.legs} == {"Balance"}
+    obs = ctl.step(sample(seq)).observation  # the tilt clears: the pushes go on
+    seq += 1
+    pushes = {leg.leg for leg in obs.legs if leg.behaviour == "Backward"}
+    assert pushes == {"RF", "LB", "RB"}
+    for _ in range(stall):  # driven, but the swing does not move: no strength left
+        obs = ctl.step(sample(seq)).observation
+        seq += 1
+    assert {leg.leg for leg in obs.legs if leg.behaviour == "Stand"} >= pushes

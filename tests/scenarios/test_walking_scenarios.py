@@ -71,7 +71,10 @@ def test_behaviour_codes_have_their_autocorrelation_peak_at_lag_4(seed: int) -> 
 
 @pytest.mark.parametrize("seed", SEEDS)
 def test_cross_correlations_first_peak_at_the_phase_delays_between_legs(seed: int) -> None:
-    cyc = steady_cycles(walk("flat", seed))
+    # Over 200 cycles: a stumble in which all four legs share assist codes (seed 2: ten
+    # cycles around cycle 25, ending in a Protect) adds a peak at lag 0, and in 88 steady
+    # cycles it ties LF->LB's lag 3 (0.479 against 0.475); seeds 1-10 show the delays.
+    cyc = steady_cycles(walk("flat", seed, cycles=200))
     expected = {("LF", "RB"): 1, ("LF", "RF"): 2, ("LF", "LB"): 3,
                 ("RB", "RF"): 1, ("RB", "LB"): 2, ("RF", "LB"): 1}
     got = {
@@ -143,9 +146,9 @@ def test_flat_ground_is_walked_best_of_the_four_terrains(seed: int) -> None:
 def test_the_decline_is_walked_faster_than_flat_ground_with_more_balancing(seed: int) -> None:
     # thesis 6.2.2: about 10 m/min downhill (gravity helps the strides), more Balance
     flat, decline = walk("flat", seed), walk("decline", seed)
-    # (measured 1.05-1.17x over seeds 1-5: the paced pushes keep the stride, the body
+    # (measured 1.13-1.18x over seeds 1-5: the paced pushes keep the stride, the body
     # runs ahead of its feet; the thesis's ~1.5x "larger stride" is not reproduced)
-    assert decline.speed_m_min > 1.03 * flat.speed_m_min
+    assert decline.speed_m_min > 1.05 * flat.speed_m_min
     assert share(decline, "Balance") > 5 * share(flat, "Balance")
 
 
