@@ -259,6 +259,7 @@ class Controller:
         # ---- the four Subsumption objects
         cmd = self._cmd
         stall_move = self._stall_move
+        lock = ValveMode.LOCK
 
         obs_legs = []
         walk = 0
@@ -280,7 +281,7 @@ class Controller:
             if dp > stall_move or dp < -stall_move:
                 ctx.p_ref = p
                 ctx.still = 0
-            elif cmd[io.valves[2]].mode is not ValveMode.LOCK:
+            elif cmd[io.valves[2]].mode is not lock:
                 # Only the ticks γ was driven (last tick's command) count toward a stall:
                 # a push held by its pace or interrupted by Balance / LegDown is not weak.
                 ctx.still += dt
