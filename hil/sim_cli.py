@@ -1,11 +1,13 @@
 """``fourphase sim``: walk the simulated robot in process and print the summary.
 
 ``fourphase sim [--terrain T] [--duration S] [--wci MS | --learn] [--seed N]
-[--log FILE.mcap] [--realtime]``
+[--log FILE.mcap] [--realtime] [--diagnose]``
 
 ``--log`` records the session (STATE, CMD and observation per tick, the run's summary)
 with :class:`gateway.recorder.SessionRecorder`; ``--realtime`` paces the loop to the
-wall clock (for watching it live); otherwise it runs as fast as it can.  With ``--learn``
+wall clock (for watching it live); otherwise it runs as fast as it can.  ``--diagnose``
+adds :mod:`hil.diagnostics`'s report (swing stability margins, what closed the tilt
+switches, unfinished swings, stance-foot slide) after the summary.  With ``--learn``
 and no ``--duration``, it runs the thesis's 2000 learning steps.
 """
 
@@ -50,6 +52,8 @@ def register(subparsers: Any) -> None:
     p.add_argument("--seed", type=int, default=0, help="seed of the model and the learner")
     p.add_argument("--log", default=None, metavar="FILE.mcap", help="record the session")
     p.add_argument("--realtime", action="store_true", help="pace the loop to the wall clock")
+    p.add_argument("--diagnose", action="store_true",
+                   help="also report what in the model cost walking quality (hil.diagnostics)")
     p.set_defaults(func=main)
 
 
@@ -100,6 +104,12 @@ def main(args: argparse.Namespace) -> int:
     recorder = None
     if args.realtime:
         hooks.append(_Pacer())
+    diagnostics = None
+    if args.diagnose:
+        from hil.diagnostics import Diagnostics
+
+        diagnostics = Diagnostics()
+        hooks.append(diagnostics)
     if args.log:
         try:
             from gateway.recorder import SessionRecorder
@@ -133,6 +143,8 @@ def main(args: argparse.Namespace) -> int:
                         "wci_ms": result.wci_ms, "counts": result.counts()},
                        result.n_ticks * 1_000_000 // robot.tick_hz * 1000)
     print(result.summary())
+    if diagnostics is not None:
+        print(diagnostics.report(result).format())
     if recorder is not None:
         print(f"session written to {args.log}")
     return 0

@@ -47,6 +47,7 @@ __all__ = [
     "RISE_M",
     "Body",
     "support_plane",
+    "triangle_margin",
 ]
 
 G = 9.81
@@ -132,6 +133,37 @@ def support_plane(
     a = (az * by - bz * ay) / det
     b = (ax * bz - bx * az) / det
     return (r1 - a * x1 - b * y1, a, b, best, bw[0], bw[1], bw[2])
+
+
+def triangle_margin(px: list[float], py: list[float], cx: float, cy: float) -> float:
+    """Signed distance (m) of the point ``(cx, cy)`` inside a triangle: the static margin.
+
+    Parameters
+    ----------
+    px, py
+        The triangle's corners (horizontal foot offsets), shape (3,), in either winding.
+    cx, cy
+        The point (the COG's horizontal offset).
+
+    Returns
+    -------
+    float
+        The distance to the nearest edge, positive inside the triangle, negative outside
+        (then, for a point beyond one edge, the distance to that edge's line).
+    """
+    area2 = (px[1] - px[0]) * (py[2] - py[0]) - (px[2] - px[0]) * (py[1] - py[0])
+    if -1e-12 < area2 < 1e-12:
+        raise ValueError("the three feet are in line: they make no triangle")
+    sign = 1.0 if area2 > 0.0 else -1.0
+    margin = math.inf
+    for k in range(3):
+        x1, y1 = px[k], py[k]
+        ex = px[(k + 1) % 3] - x1
+        ey = py[(k + 1) % 3] - y1
+        d = sign * (ex * (cy - y1) - ey * (cx - x1)) / math.hypot(ex, ey)
+        if d < margin:
+            margin = d
+    return margin
 
 
 class Body:
@@ -275,6 +307,30 @@ class Body:
             w = 1.0 / n if n else 0.0
             for i in range(4):
                 share[i] = w if contact[i] else 0.0
+
+    def stability_margin(self, cog: tuple[float, float]) -> float | None:
+        """The static stability margin now: the COG's distance inside its support triangle.
+
+        Parameters
+        ----------
+        cog
+            Horizontal COG position in the body frame ``(x, y)`` (as given to :meth:`step`).
+
+        Returns
+        -------
+        float or None
+            :func:`triangle_margin` (m) of the COG, shifted by the body's tilt, in the
+            triangle of the three feet in contact (foot offsets of the last step); None
+            unless exactly three feet touch the ground.
+        """
+        idx = [i for i in range(4) if self.contact[i]]
+        if len(idx) != 3:
+            return None
+        cx = cog[0] - COG_HEIGHT_M * self.a
+        cy = cog[1] - COG_HEIGHT_M * self.b
+        return triangle_margin(
+            [self._fx[i] for i in idx], [self._fy[i] for i in idx], cx, cy
+        )
 
     # ------------------------------------------------------------------ step
     def step(

@@ -327,6 +327,15 @@ class RobotModel:
     def falls(self) -> int:
         return self.body.falls
 
+    def stability_margin(self) -> float | None:
+        """Static stability margin (m) of the robot now (:meth:`Body.stability_margin`).
+
+        The distance of the centre of gravity inside the triangle of the three feet on the
+        ground, negative when it lies outside (the body tips toward the lifted foot); None
+        unless exactly three feet touch.
+        """
+        return self.body.stability_margin(self._cog(self._feet))
+
     def snapshot(self) -> ModelSnapshot:
         """The current state (a copy)."""
         b = self.body

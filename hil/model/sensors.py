@@ -22,7 +22,9 @@ import math
 import random
 
 __all__ = [
+    "ACCEL_GAIN",
     "BEAD_TAU_S",
+    "IMPACT_GAIN",
     "POT_NOISE_COUNTS",
     "TiltSwitches",
     "pot_noise_table",
@@ -64,6 +66,14 @@ class TiltSwitches:
         self._vx = 0.0
         self._vy = 0.0
         self.state = 0
+
+    def acceleration_tilt(self) -> tuple[float, float]:
+        """The apparent tilt (rad) the beads see from the body's low-passed acceleration.
+
+        ``(back, right)``: how much the acceleration adds to "back side lower" (a forward
+        acceleration throws the mercury back) and to "right side lower".
+        """
+        return ACCEL_GAIN * self._ax / G, ACCEL_GAIN * self._ay / G
 
     def update(
         self,
