@@ -147,7 +147,7 @@ class Diagnostics:
             if margin is not None:
                 self._margins[air[0]].append(1000.0 * margin)
         prev = self._prev_codes
-        feet = model._feet
+        feet = model.feet
         for i in range(4):
             if prev[i] == _FORWARD and codes[i] in _ENDS_FORWARD:
                 self._forwards[i] += 1

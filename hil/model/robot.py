@@ -327,6 +327,11 @@ class RobotModel:
     def falls(self) -> int:
         return self.body.falls
 
+    @property
+    def feet(self) -> list[tuple[float, float, float]]:
+        """The feet in the body frame (level body), shape (4, 3), order LF RF LB RB (m)."""
+        return list(self._feet)
+
     def stability_margin(self) -> float | None:
         """Static stability margin (m) of the robot now (:meth:`Body.stability_margin`).
 
