@@ -207,6 +207,7 @@ class Body:
         self._fx = [0.0, 0.0, 0.0, 0.0]
         self._fy = [0.0, 0.0, 0.0, 0.0]
         self._r = [0.0, 0.0, 0.0, 0.0]
+        self._cog_at = (0.0, 0.0)  #: the COG offset against the feet offsets _fx, _fy
         self._prev: list[tuple[float, float]] | None = None
 
     # ------------------------------------------------------------------ helpers
@@ -260,6 +261,7 @@ class Body:
                 r[i] = (x0 + px) * tan + e
         cx = cog[0] - COG_HEIGHT_M * a
         cy = cog[1] - COG_HEIGHT_M * b
+        self._cog_at = (cx, cy)
         return cx, cy, 0.25 * e_sum + COG_HEIGHT_M
 
     def settle(self, feet: list[tuple[float, float, float]], cog: tuple[float, float]) -> None:
@@ -308,29 +310,21 @@ class Body:
             for i in range(4):
                 share[i] = w if contact[i] else 0.0
 
-    def stability_margin(self, cog: tuple[float, float]) -> float | None:
+    def stability_margin(self) -> float | None:
         """The static stability margin now: the COG's distance inside its support triangle.
-
-        Parameters
-        ----------
-        cog
-            Horizontal COG position in the body frame ``(x, y)`` (as given to :meth:`step`).
 
         Returns
         -------
         float or None
-            :func:`triangle_margin` (m) of the COG, shifted by the body's tilt, in the
-            triangle of the three feet in contact (foot offsets of the last step); None
+            :func:`triangle_margin` (m) of the COG in the triangle of the three feet in
+            contact, both as the last :meth:`step` placed them for the body's tilt; None
             unless exactly three feet touch the ground.
         """
         idx = [i for i in range(4) if self.contact[i]]
         if len(idx) != 3:
             return None
-        cx = cog[0] - COG_HEIGHT_M * self.a
-        cy = cog[1] - COG_HEIGHT_M * self.b
-        return triangle_margin(
-            [self._fx[i] for i in idx], [self._fy[i] for i in idx], cx, cy
-        )
+        cx, cy = self._cog_at
+        return triangle_margin([self._fx[i] for i in idx], [self._fy[i] for i in idx], cx, cy)
 
     # ------------------------------------------------------------------ step
     def step(

@@ -339,7 +339,7 @@ class RobotModel:
         ground, negative when it lies outside (the body tips toward the lifted foot); None
         unless exactly three feet touch.
         """
-        return self.body.stability_margin(self._cog(self._feet))
+        return self.body.stability_margin()
 
     def snapshot(self) -> ModelSnapshot:
         """The current state (a copy)."""

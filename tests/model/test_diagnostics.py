@@ -39,11 +39,11 @@ def test_the_body_has_a_stability_margin_only_while_exactly_three_feet_touch() -
     body = Body(lambda x, y: 0.0, 0.0, random.Random(0))
     square = [(SQUARE_X[i], SQUARE_Y[i], -0.5) for i in range(4)]
     body.step(square, (0.0, 0.0), 0.005)
-    assert body.stability_margin((0.0, 0.0)) is None  # four feet down
+    assert body.stability_margin() is None  # four feet down
     lifted = [*square[:2], (SQUARE_X[2], SQUARE_Y[2], -0.45), square[3]]  # LB up 5 cm
     body.step(lifted, (0.05, -0.05), 0.005)  # COG toward RF: the body rests on LF RF RB
     assert body.contact == [True, True, False, True]
-    margin = body.stability_margin((0.05, -0.05))
+    margin = body.stability_margin()
     assert margin is not None
     # the COG (0.05, -0.05) lies inside LF-RF-RB; its nearest edge is the LF-RB diagonal
     ex, ey = SQUARE_X[3] - SQUARE_X[0], SQUARE_Y[3] - SQUARE_Y[0]
