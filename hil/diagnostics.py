@@ -28,7 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from gateway.controller import StepResult
+from gateway.controller import StepResult, walking_quality
 from gateway.robot import LEG_NAMES, RobotDescription
 from hil.closed_loop import CODE_NAMES, RunResult, SimState, run
 from hil.model.robot import RobotModel
@@ -205,8 +205,7 @@ class Diagnostics:
                             dict(zip(CAUSES, self._closures[k], strict=True)))
             for k, side in enumerate(SIDES)
         )
-        quality = result.walking_quality if result is not None else float(
-            np.isin(codes, (1, 2, 3, 4)).mean())
+        quality = result.walking_quality if result is not None else walking_quality(codes)
         return Diagnosis(self.terrain, n, quality, pct(self._pitch), pct(self._roll),
                          tuple(legs), switches)
 

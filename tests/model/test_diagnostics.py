@@ -9,6 +9,7 @@ from functools import cache
 import pytest
 
 from gateway.cli import main as fourphase
+from hil.closed_loop import run
 from hil.diagnostics import Diagnosis, Diagnostics, diagnose
 from hil.model.body import Body, triangle_margin
 
@@ -54,6 +55,16 @@ def test_the_body_has_a_stability_margin_only_while_exactly_three_feet_touch() -
 def test_a_report_needs_collected_ticks() -> None:
     with pytest.raises(ValueError, match="no ticks"):
         Diagnostics().report()
+
+
+def test_a_report_counts_every_tick_and_the_walking_quality_of_the_run() -> None:
+    diag = Diagnostics()
+    result = run("flat", cycles=8, seed=1, on_step=diag)
+    report = diag.report()
+    assert report.ticks == result.n_ticks and report.terrain == "flat"
+    assert report.walking_quality == result.walking_quality
+    for leg, counts in zip(report.legs, result.counts().values(), strict=True):
+        assert leg.shares == pytest.approx({k: v / result.n_ticks for k, v in counts.items()})
 
 
 @cache
