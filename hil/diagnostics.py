@@ -132,7 +132,8 @@ class Diagnostics:
 
     def __call__(self, state: SimState, res: StepResult, model: RobotModel) -> None:
         body = model.body
-        self.terrain = model.terrain.name
+        if not self._codes:
+            self.terrain = model.terrain.name
         lf, rf, lb, rb = res.observation.legs
         codes = (lf.code, rf.code, lb.code, rb.code)
         self._codes.append(codes)
