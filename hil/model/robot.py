@@ -45,6 +45,10 @@ WEIGHT_LOAD = 0.85  #: α/β load of a leg carrying the whole robot
 LEG_WEIGHT_LOAD = 0.03  #: α/β load of a leg in the air (its own weight)
 STANCE_FRICTION = 0.35  #: γ load of a stance leg dragging the body on the carpet
 SLOPE_LOAD = 5.3  #: γ load per unit sin(slope) of the weight along the slope (all stance legs)
+#: fraction of that load the stance legs share equally, the rest in proportion to the weight
+#: on each foot: 0 in the derivation (a foot grips by its weight); studies vary it as a
+#: stand-in for legs coupled through the body (``studies/terrain_order.py``)
+SLOPE_SHARING = 0.0
 AIR_FRICTION = 0.05  #: γ / δ load of a leg in the air
 LATERAL_FRICTION = 0.30  #: δ load of a foot on the ground
 MAX_SUBSTEP_S = 0.005  #: integration step
@@ -230,6 +234,10 @@ class RobotModel:
         fric = self._fric
         slope_all = SLOPE_LOAD * body.slope_sin
         share = body.share
+        sharing = SLOPE_SHARING
+        if sharing:
+            even = sharing / (body.contact.count(True) or 1)
+            share = [(1.0 - sharing) * w + even for w in share]
         for i in range(4):
             va, vb, vg, vd = self._valves[i]
             if body.contact[i]:
@@ -239,7 +247,8 @@ class RobotModel:
                 # Weight along the slope pushes the foot forward relative to the body
                 # (downhill is back): extension for a front leg's γ, contraction for a back's.
                 # Each stance leg carries the weight's component along the slope in
-                # proportion to the weight it carries (the foot's grip is its friction).
+                # proportion to the weight it carries (the foot's grip is its friction),
+                # less the part SLOPE_SHARING spreads evenly.
                 slope = slope_all * share[i]
                 loads[vg] = -slope if self._front[i] else slope
                 fric[vg] = STANCE_FRICTION

@@ -98,3 +98,28 @@ def test_a_snapshot_reports_pose_contacts_and_falls() -> None:
     assert s.contact == (True, True, True, True) and s.falls == 0
     assert abs(s.pitch_deg) < 3 and abs(s.roll_deg) < 3
     assert 0.45 < s.z < 0.6
+
+
+def _gamma_slope_loads(model: RobotModel) -> list[float]:
+    model._set_loads()
+    return [abs(model._loads[leg.gamma.valve]) for leg in ROBOT.legs]
+
+
+def test_uphill_each_stance_gamma_carries_the_slope_by_the_weight_on_its_foot(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    import hil.model.robot as robot_module
+
+    m = RobotModel(ROBOT, "slope:4")
+    share = m.body.share
+    loads = _gamma_slope_loads(m)
+    # the derivation: a foot grips by its weight, so the legs' slope loads follow the shares
+    assert max(share) - min(share) > 0.02
+    heavy, light = share.index(max(share)), share.index(min(share))
+    assert loads[heavy] > loads[light]
+    # SLOPE_SHARING = 1 (the studies' stand-in for coupled legs) spreads it evenly
+    monkeypatch.setattr(robot_module, "SLOPE_SHARING", 1.0)
+    even = _gamma_slope_loads(m)
+    on_ground = [even[i] for i in range(4) if m.body.contact[i]]
+    assert max(on_ground) - min(on_ground) < 1e-12
+    assert sum(on_ground) == pytest.approx(sum(loads[i] for i in range(4) if m.body.contact[i]))

@@ -1,0 +1,243 @@
+"""Can the model walk the incline better than uneven ground and keep the rest of chapter 6?
+
+Thesis table 6.2 orders the walking quality flat 92 % > decline 83 % > incline 79 % >
+uneven ground 71 %.  The model walks the incline worse than the uneven ground
+(``docs/kinematic-model.md``, "What still does not hold").  This study asks whether that is
+a matter of the constants: it draws configurations of the model's and the controller's
+constants at random within ranges around their derivations, walks each configuration on
+the four terrains (100 cycles, seeds 1-3, the scenario tests' runs), and checks
+
+* the **target**: incline >= uneven ground on every seed (the strict xfail
+  ``test_the_incline_is_walked_better_than_uneven_ground``), and
+* the **other observations** of chapter 6 that ``tests/scenarios/test_walking_scenarios.py``
+  asserts (flat speed 5.8-7.5 m/min, flat best, the decline faster and balancing more, the
+  decline better than the incline, the incline much slower and standing more, the most
+  LegDown on uneven ground, ...), each on every seed.
+
+It prints one line per configuration as it completes, then a summary: how many
+configurations keep every other observation, the best incline - uneven gap among them, and
+which observations the configurations that reach the target break::
+
+    .venv/bin/python studies/terrain_order.py --configs 200 --seed 1
+    .venv/bin/python studies/terrain_order.py --baseline     # the model as derived
+
+A configuration is applied by setting module constants in a worker process for one run and
+restoring them afterwards (the model reads them at run time), and the gait keys through a
+modified robot description.  Each configuration takes 12 runs (≈ 3-4 s on 2 cores).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import dataclasses
+import importlib
+import random
+import sys
+import time
+from collections import Counter
+from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+from types import ModuleType
+from typing import TextIO
+
+from gateway.robot import load_robot
+from hil.closed_loop import run
+
+TERRAINS = ("flat", "decline", "incline", "uneven")
+SEEDS = (1, 2, 3)
+CYCLES = 100
+
+#: (where, name, low, high): a module of hil.model, or "gait" for a robot-description key.
+PARAMETERS: tuple[tuple[str, str, float, float], ...] = (
+    ("robot", "STANCE_FRICTION", 0.28, 0.40),
+    ("robot", "SLOPE_LOAD", 4.5, 8.0),
+    ("robot", "SLOPE_SHARING", 0.0, 1.0),
+    ("robot", "LATERAL_FRICTION", 0.15, 0.45),
+    ("robot", "WEIGHT_LOAD", 0.7, 1.0),
+    ("cylinders", "CREEP_PER_LOAD", 0.03, 0.15),
+    ("body", "BODY_TAU_S", 0.07, 0.15),
+    ("body", "CONTACT_TOL_M", 0.006, 0.011),
+    ("body", "SNAP_TAN", 0.01, 0.04),
+    ("body", "SLIP_PER_SLOPE", 1.0, 2.5),
+    ("sensors", "HYSTERESIS_DEG", 1.0, 2.0),
+    ("sensors", "ACCEL_GAIN", 0.6, 1.4),
+    ("sensors", "IMPACT_GAIN", 0.05, 0.15),
+    ("sensors", "BEAD_TAU_S", 0.10, 0.25),
+    ("gait", "push_rate", 0.64, 0.80),
+    ("gait", "stall_move", 0.03, 0.10),
+)
+
+Config = dict[str, float]  #: "where.name" -> value
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """One run's figures: quality and speed, and behaviour shares of all leg-ticks (0..1)."""
+
+    quality: float
+    speed: float
+    stand: float
+    balance: float
+    legdown: float
+    falls: int
+
+
+def walk(config: Config, terrain: str, seed: int) -> Outcome:
+    """Run one terrain and seed under ``config``, leaving every constant as it was."""
+    saved: list[tuple[ModuleType, str, object]] = []
+    gait: dict[str, float] = {}
+    try:
+        for key, value in config.items():
+            where, name = key.split(".")
+            if where == "gait":
+                gait[name] = value
+                continue
+            module = importlib.import_module(f"hil.model.{where}")
+            if not hasattr(module, name):
+                raise KeyError(f"hil.model.{where} has no constant {name}")
+            saved.append((module, name, getattr(module, name)))
+            setattr(module, name, value)
+        robot = load_robot()
+        if gait:
+            robot = dataclasses.replace(robot, gait=dataclasses.replace(robot.gait, **gait))
+        r = run(terrain, cycles=CYCLES, seed=seed, robot=robot)
+    finally:
+        for mod, const, old in reversed(saved):
+            setattr(mod, const, old)
+    counts = r.counts()
+    n = 4 * r.n_ticks
+
+    def share(name: str) -> float:
+        return sum(c.get(name, 0) for c in counts.values()) / n
+
+    return Outcome(
+        r.walking_quality, r.speed_m_min, share("Stand"), share("Balance"), share("LegDown"),
+        r.falls,
+    )
+
+
+def _walk_task(args: tuple[Config, str, int]) -> Outcome:
+    return walk(*args)
+
+
+Runs = dict[tuple[str, int], Outcome]
+
+#: The other observations, as the scenario tests assert them, per seed.
+OBSERVATIONS: dict[str, Callable[[Runs, int], bool]] = {
+    "flat speed 5.8-7.5 m/min, no fall": lambda r, s: (
+        5.8 <= r["flat", s].speed <= 7.5 and r["flat", s].falls == 0
+    ),
+    "flat walked best": lambda r, s: all(
+        r[t, s].quality < r["flat", s].quality for t in ("decline", "incline", "uneven")
+    ),
+    "decline faster than flat": lambda r, s: r["decline", s].speed > 1.05 * r["flat", s].speed,
+    "decline balances more": lambda r, s: r["decline", s].balance > 5 * r["flat", s].balance,
+    "decline better than incline": lambda r, s: r["decline", s].quality > r["incline", s].quality,
+    "incline much slower": lambda r, s: r["incline", s].speed < 0.6 * r["flat", s].speed,
+    "incline stands more": lambda r, s: r["incline", s].stand > 1.15 * r["flat", s].stand,
+    "uneven most LegDown": lambda r, s: all(
+        r["uneven", s].legdown > r[t, s].legdown for t in ("flat", "decline", "incline")
+    ),
+    "uneven worse and slower": lambda r, s: (
+        r["uneven", s].quality < r["flat", s].quality and r["uneven", s].speed < r["flat", s].speed
+    ),
+    "assists on decline and uneven": lambda r, s: all(
+        r[t, s].balance + r[t, s].legdown > 2 * (r["flat", s].balance + r["flat", s].legdown)
+        for t in ("decline", "uneven")
+    ),
+}
+
+
+@dataclass(frozen=True)
+class Verdict:
+    """A configuration's incline - uneven gaps (points, per seed) and its broken observations."""
+
+    gaps: tuple[float, ...]
+    broken: tuple[str, ...]
+
+    @property
+    def reaches_target(self) -> bool:
+        return min(self.gaps) >= 0.0
+
+
+def judge(runs: Runs) -> Verdict:
+    gaps = tuple(100 * (runs["incline", s].quality - runs["uneven", s].quality) for s in SEEDS)
+    broken = tuple(name for name, ok in OBSERVATIONS.items() if not all(ok(runs, s) for s in SEEDS))
+    return Verdict(gaps, broken)
+
+
+def draw(rng: random.Random) -> Config:
+    return {f"{w}.{n}": round(rng.uniform(lo, hi), 4) for w, n, lo, hi in PARAMETERS}
+
+
+def study(configs: list[Config], workers: int, out: TextIO = sys.stdout) -> list[Verdict]:
+    """Walk every configuration on the four terrains and seeds; print progress and verdicts."""
+    tasks = [(c, t, s) for c in configs for t in TERRAINS for s in SEEDS]
+    per = len(TERRAINS) * len(SEEDS)
+    verdicts: list[Verdict] = []
+    t0 = time.monotonic()
+    with ProcessPoolExecutor(max_workers=workers) as pool:
+        it = pool.map(_walk_task, tasks, chunksize=1)
+        for i in range(len(configs)):
+            runs = {(t, s): next(it) for t in TERRAINS for s in SEEDS}
+            v = judge(runs)
+            verdicts.append(v)
+            gaps = " ".join(f"{g:+5.1f}" for g in v.gaps)
+            print(
+                f"[{i + 1}/{len(configs)} {time.monotonic() - t0:5.0f} s] incline - uneven "
+                f"{gaps} | broken: {', '.join(v.broken) or 'none'}",
+                file=out,
+                flush=True,
+            )
+    assert len(verdicts) * per == len(tasks)
+    return verdicts
+
+
+def summarise(verdicts: list[Verdict], out: TextIO = sys.stdout) -> None:
+    keep = [v for v in verdicts if not v.broken]
+    reach = [v for v in verdicts if v.reaches_target]
+    print(f"\n{len(verdicts)} configurations", file=out)
+    print(f"  keep every other observation: {len(keep)}", file=out)
+    if keep:
+        best = max(keep, key=lambda v: min(v.gaps))
+        print(f"    best incline - uneven among them: {min(best.gaps):+.1f} points "
+              f"(seeds {' '.join(f'{g:+.1f}' for g in best.gaps)})", file=out)
+    print(f"  reach incline >= uneven on every seed: {len(reach)}", file=out)
+    print(f"    of which keep every other observation: {sum(not v.broken for v in reach)}",
+          file=out)
+    tally = Counter(name for v in reach for name in v.broken)
+    for name, n in tally.most_common():
+        print(f"    break '{name}': {n}", file=out)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--configs", type=int, default=200, help="configurations to draw")
+    ap.add_argument("--seed", type=int, default=1, help="seed of the draw")
+    ap.add_argument("--workers", type=int, default=2, help="worker processes")
+    ap.add_argument("--baseline", action="store_true", help="only the model as derived")
+    ap.add_argument("--csv", type=Path, help="write each configuration and its verdict here")
+    args = ap.parse_args(argv)
+    if args.configs < 1 or args.workers < 1:
+        ap.error("--configs and --workers must be at least 1")
+    rng = random.Random(args.seed)
+    configs = [{}] if args.baseline else [draw(rng) for _ in range(args.configs)]
+    verdicts = study(configs, args.workers)
+    summarise(verdicts)
+    if args.csv:
+        keys = [f"{w}.{n}" for w, n, _, _ in PARAMETERS]
+        with args.csv.open("w", newline="") as f:
+            w = csv.writer(f)
+            w.writerow([*keys, *(f"gap_seed{s}" for s in SEEDS), "broken"])
+            for c, v in zip(configs, verdicts, strict=True):
+                w.writerow([*(c.get(k, "") for k in keys), *(f"{g:.2f}" for g in v.gaps),
+                            "; ".join(v.broken)])
+        print(f"wrote {args.csv}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
