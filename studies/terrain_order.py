@@ -18,7 +18,7 @@ It prints one line per configuration as it completes, then a summary: how many
 configurations keep every other observation, the best incline - uneven gap among them, and
 which observations the configurations that reach the target break::
 
-    .venv/bin/python studies/terrain_order.py --configs 200 --seed 1
+    .venv/bin/python studies/terrain_order.py --configs 200 --seed 1 --plot order.png
     .venv/bin/python studies/terrain_order.py --baseline     # the model as derived
 
 A configuration is applied by setting module constants in a worker process for one run and
@@ -157,6 +157,8 @@ class Verdict:
 
     gaps: tuple[float, ...]
     broken: tuple[str, ...]
+    #: incline speed / flat speed, mean over the seeds (thesis ≈ 3 / 6.5)
+    incline_speed_ratio: float
 
     @property
     def reaches_target(self) -> bool:
@@ -166,7 +168,49 @@ class Verdict:
 def judge(runs: Runs) -> Verdict:
     gaps = tuple(100 * (runs["incline", s].quality - runs["uneven", s].quality) for s in SEEDS)
     broken = tuple(name for name, ok in OBSERVATIONS.items() if not all(ok(runs, s) for s in SEEDS))
-    return Verdict(gaps, broken)
+    ratio = sum(runs["incline", s].speed / runs["flat", s].speed for s in SEEDS) / len(SEEDS)
+    return Verdict(gaps, broken, ratio)
+
+
+#: the observations an incline walked too well breaks (they are drawn apart in the plot)
+INCLINE_OBSERVATIONS = ("incline much slower", "incline stands more")
+
+
+def plot(verdicts: list[Verdict], path: Path) -> None:
+    """Scatter the configurations: incline - uneven gap against the incline's speed ratio.
+
+    The thesis's robot sits at +8 points and ≈ 0.46; the target is the right of the
+    vertical line, the scenario tests' incline speed bound is the horizontal one.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(8, 5.5))
+    groups: tuple[tuple[str, str, str, Callable[[Verdict], bool]], ...] = (
+        ("every other observation holds", "tab:green", "o",
+         lambda v: not v.broken),
+        ("only the incline's slowness / Stand broken", "tab:orange", "s",
+         lambda v: bool(v.broken) and set(v.broken) <= set(INCLINE_OBSERVATIONS)),
+        ("other observations broken", "tab:gray", "x",
+         lambda v: bool(set(v.broken) - set(INCLINE_OBSERVATIONS))),
+    )
+    for label, colour, marker, keep in groups:
+        pts = [v for v in verdicts if keep(v)]
+        ax.scatter([min(v.gaps) for v in pts], [v.incline_speed_ratio for v in pts],
+                   c=colour, marker=marker, s=28, label=f"{label} ({len(pts)})")
+    ax.axvline(0.0, color="k", lw=0.8)
+    ax.axhline(0.6, color="k", lw=0.8, ls="--")
+    ax.scatter([8.0], [3.0 / 6.5], marker="*", s=220, c="tab:red", label="thesis (6.2.2)")
+    ax.set_xlabel("incline − uneven walking quality, worst of seeds 1–3 (points)")
+    ax.set_ylabel("incline speed / flat speed (mean of seeds)")
+    ax.set_title(f"{len(verdicts)} configurations of {len(PARAMETERS)} constants")
+    ax.legend(loc="upper left", fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
 
 
 def draw(rng: random.Random) -> Config:
@@ -220,6 +264,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--workers", type=int, default=2, help="worker processes")
     ap.add_argument("--baseline", action="store_true", help="only the model as derived")
     ap.add_argument("--csv", type=Path, help="write each configuration and its verdict here")
+    ap.add_argument("--plot", type=Path, help="write the scatter of the verdicts (PNG/SVG/PDF)")
     args = ap.parse_args(argv)
     if args.configs < 1 or args.workers < 1:
         ap.error("--configs and --workers must be at least 1")
@@ -227,14 +272,18 @@ def main(argv: list[str] | None = None) -> int:
     configs = [{}] if args.baseline else [draw(rng) for _ in range(args.configs)]
     verdicts = study(configs, args.workers)
     summarise(verdicts)
+    if args.plot:
+        plot(verdicts, args.plot)
+        print(f"wrote {args.plot}")
     if args.csv:
         keys = [f"{w}.{n}" for w, n, _, _ in PARAMETERS]
         with args.csv.open("w", newline="") as f:
             w = csv.writer(f)
-            w.writerow([*keys, *(f"gap_seed{s}" for s in SEEDS), "broken"])
+            w.writerow([*keys, *(f"gap_seed{s}" for s in SEEDS), "incline_speed_ratio",
+                        "broken"])
             for c, v in zip(configs, verdicts, strict=True):
                 w.writerow([*(c.get(k, "") for k in keys), *(f"{g:.2f}" for g in v.gaps),
-                            "; ".join(v.broken)])
+                            f"{v.incline_speed_ratio:.3f}", "; ".join(v.broken)])
         print(f"wrote {args.csv}")
     return 0
 

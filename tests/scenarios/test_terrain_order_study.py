@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 
 import hil.model.body as body_module
 import hil.model.robot as robot_module
 from hil.closed_loop import run
-from studies.terrain_order import SEEDS, TERRAINS, Outcome, judge, walk
+from studies.terrain_order import SEEDS, TERRAINS, Outcome, judge, plot, walk
 
 pytestmark = pytest.mark.scenario
 
@@ -28,14 +30,14 @@ def test_a_configuration_reaches_the_model_and_the_controller_and_is_then_undone
     # the slope load shared evenly lets the loaded back legs keep pushing uphill
     shared = walk({"robot.SLOPE_SHARING": 1.0, "body.SNAP_TAN": 0.03}, "incline", 1)
     assert shared.speed > 1.3 * walk({}, "incline", 1).speed
-    assert (robot_module.SLOPE_SHARING, body_module.SNAP_TAN) == before
+    assert before == (robot_module.SLOPE_SHARING, body_module.SNAP_TAN)
 
 
 def test_a_constant_that_does_not_exist_is_refused_and_nothing_is_left_changed() -> None:
     before = robot_module.SLOPE_LOAD
     with pytest.raises(KeyError, match="NO_SUCH"):
         walk({"robot.SLOPE_LOAD": 9.0, "robot.NO_SUCH": 1.0}, "flat", 1)
-    assert robot_module.SLOPE_LOAD == before
+    assert before == robot_module.SLOPE_LOAD
 
 
 def _runs(**changes: dict[str, float]) -> dict[tuple[str, int], Outcome]:
@@ -62,3 +64,12 @@ def test_an_incline_walked_well_but_fast_reaches_the_target_and_breaks_its_slown
     v = judge(_runs(incline={"speed": 5.0, "stand": 0.08}))
     assert v.reaches_target
     assert v.broken == ("incline much slower", "incline stands more")
+
+
+def test_the_verdicts_are_plotted_against_the_incline_speed_ratio(tmp_path: Path) -> None:
+    thesis_like, too_fast = judge(_runs()), judge(_runs(incline={"speed": 5.0}))
+    assert thesis_like.incline_speed_ratio == pytest.approx(3.0 / 7.0)
+    assert too_fast.incline_speed_ratio == pytest.approx(5.0 / 7.0)
+    out = tmp_path / "order.png"
+    plot([thesis_like, too_fast], out)
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

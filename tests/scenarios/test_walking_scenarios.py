@@ -164,12 +164,13 @@ def test_the_decline_is_walked_better_than_the_incline(seed: int) -> None:
     strict=True,
     reason="the model walks the 3.5° incline worse than the 31 mm uneven ground "
     "(69-71 % against 76-81 %): its back legs swing with the COG outside their support "
-    "uphill, and the uneven floor is nearly as easy as flat ground; "
-    "docs/kinematic-model.md, 'What still does not hold'",
+    "uphill, and the uneven floor is nearly as easy as flat ground; no configuration of "
+    "16 constants in studies/terrain_order.py gives the order and keeps the other "
+    "chapter-6 observations; docs/kinematic-model.md, 'What still does not hold'",
 )
 @pytest.mark.parametrize("seed", SEEDS)
 def test_the_incline_is_walked_better_than_uneven_ground(seed: int) -> None:
-    # thesis table 6.2: incline 79 % > uneven ground 71 % (issue 5's order, still open)
+    # thesis table 6.2: incline 79 % > uneven ground 71 % (issue 5's order, not reached)
     assert walk("incline", seed).walking_quality >= walk("uneven", seed).walking_quality
 
 
