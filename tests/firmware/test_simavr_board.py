@@ -164,10 +164,15 @@ def test_a_bouncing_switch_is_debounced_before_it_reaches_the_state() -> None:
         host.send(Hello(1, 0, SESSION, SCHEMA_HASH))
         states = [f.msg for f in host.frames(1.5) if isinstance(f.msg, State)]
     assert len(states) > 100
+    # STATE.t_us is the device clock, which starts when the firmware starts its timer,
+    # after the boot count in EEPROM and the init: it runs 1-4 ms behind the plant's AVR
+    # clock. The plant's closure at 60 ms plus the 5 ms debounce shows from device time
+    # 62.3-63.2 ms on (measured over sample phases; at 63 ms this check failed in CI
+    # now and then), so "still open" is asserted up to 61 ms.
     for s in states:
         phase = (s.t_us // 1000) % 100
         bit = s.di & 1
-        if 7 <= phase <= 63:  # open, or bouncing: never 5 ms (the default) steady
+        if 7 <= phase <= 61:  # open, bouncing, or closed less than the debounce time
             assert bit == 0, f"switch reads closed at phase {phase} ms"
         elif 67 <= phase <= 99:  # closed for longer than the debounce time
             assert bit == 1, f"switch reads open at phase {phase} ms"
