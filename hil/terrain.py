@@ -44,9 +44,13 @@ MAX_OBSTACLE_MM = 200.0  #: higher than the robot's knees
 
 _CELL_M = 0.5  #: obstacle layout cell (fore-aft) of the uneven ground
 _STRIP_M = 1.0  #: obstacles of the limit search lie within |y| <= this of the walking line
-_UNEVEN_PER_CELL = (3, 5)  #: objects per cell of the thesis's uneven ground
+_UNEVEN_MIN_PER_CELL = 3  #: objects per cell of the thesis's uneven ground: at least this
+_UNEVEN_EXTRA_PER_CELL = 2  #: ... and up to this many more
 _UNEVEN_STRIP_M = 0.5  #: ... within |y| <= this (the feet are 0.36 m apart)
 _EDGE_M = 0.03  #: the carpet drapes over an obstacle edge over this width
+_SIDE_MIN_M = 0.10  #: an object's sides are this long ...
+_SIDE_SPAN_M = 0.20  #: ... up to this much longer
+_HEIGHT_MIN_FRACTION = 0.3  #: an object is 30 %-100 % of the maximum height
 
 
 class Terrain:
@@ -143,11 +147,12 @@ class UnevenGround(Terrain):
             obs = []
             strip = self.strip_m
             for _ in range(rng.randint(*self.per_cell)):
-                w = rng.uniform(0.10, 0.30)
-                d = rng.uniform(0.10, 0.30)
+                w = rng.uniform(_SIDE_MIN_M, _SIDE_MIN_M + _SIDE_SPAN_M)
+                d = rng.uniform(_SIDE_MIN_M, _SIDE_MIN_M + _SIDE_SPAN_M)
                 x0 = k * _CELL_M + rng.uniform(0.0, _CELL_M - w)
                 y0 = rng.uniform(-strip, strip - d)
-                obs.append(Obstacle(x0, x0 + w, y0, y0 + d, self.max_m * rng.uniform(0.3, 1.0)))
+                h = self.max_m * rng.uniform(_HEIGHT_MIN_FRACTION, 1.0)
+                obs.append(Obstacle(x0, x0 + w, y0, y0 + d, h))
             cell = tuple(obs)
             self._cells[k] = cell
         return cell
@@ -192,7 +197,11 @@ def parse_terrain(spec: str, seed: int = 0) -> Terrain:
         return Slope(-DECLINE_DEG, name="decline")
     if s == "uneven":
         return UnevenGround(
-            UNEVEN_MAX_MM, seed, name="uneven", per_cell=_UNEVEN_PER_CELL, strip_m=_UNEVEN_STRIP_M
+            UNEVEN_MAX_MM,
+            seed,
+            name="uneven",
+            per_cell=(_UNEVEN_MIN_PER_CELL, _UNEVEN_MIN_PER_CELL + _UNEVEN_EXTRA_PER_CELL),
+            strip_m=_UNEVEN_STRIP_M,
         )
     kind, sep, arg = s.partition(":")
     if sep and kind in ("slope", "obstacles"):

@@ -20,6 +20,11 @@ which observations the configurations that reach the target break::
 
     .venv/bin/python studies/terrain_order.py --configs 200 --seed 1 --plot order.png
     .venv/bin/python studies/terrain_order.py --baseline     # the model as derived
+    .venv/bin/python studies/terrain_order.py --floor --configs 100   # the uneven floor instead
+
+``--floor`` keeps the model and controller as derived and varies the uneven floor's layout
+(object heights, edge drape, density, lane width, sizes), which the thesis describes only
+as "books and irregular articles ... under the carpet", at most 31 mm high.
 
 A configuration is applied by setting module constants in a worker process for one run and
 restoring them afterwards (the model reads them at run time), and the gait keys through a
@@ -70,6 +75,26 @@ PARAMETERS: tuple[tuple[str, str, float, float], ...] = (
     ("gait", "stall_move", 0.03, 0.10),
 )
 
+#: The uneven floor's layout (``--floor``): the thesis gives only "books and irregular
+#: articles under the carpet", at most 31 mm high.  Integer bounds draw integers.
+FLOOR_PARAMETERS: tuple[tuple[str, str, float, float], ...] = (
+    ("terrain", "_HEIGHT_MIN_FRACTION", 0.3, 1.0),
+    ("terrain", "_EDGE_M", 0.005, 0.04),
+    ("terrain", "_UNEVEN_MIN_PER_CELL", 2, 8),
+    ("terrain", "_UNEVEN_EXTRA_PER_CELL", 0, 4),
+    ("terrain", "_UNEVEN_STRIP_M", 0.3, 0.6),
+    ("terrain", "_SIDE_MIN_M", 0.05, 0.20),
+    ("terrain", "_SIDE_SPAN_M", 0.02, 0.20),
+)
+#: where a constant lives
+MODULES = {
+    "robot": "hil.model.robot",
+    "body": "hil.model.body",
+    "cylinders": "hil.model.cylinders",
+    "sensors": "hil.model.sensors",
+    "terrain": "hil.terrain",
+}
+
 Config = dict[str, float]  #: "where.name" -> value
 
 
@@ -95,9 +120,11 @@ def walk(config: Config, terrain: str, seed: int) -> Outcome:
             if where == "gait":
                 gait[name] = value
                 continue
-            module = importlib.import_module(f"hil.model.{where}")
+            if where not in MODULES:
+                raise KeyError(f"unknown place {where!r} of a constant: {sorted(MODULES)}")
+            module = importlib.import_module(MODULES[where])
             if not hasattr(module, name):
-                raise KeyError(f"hil.model.{where} has no constant {name}")
+                raise KeyError(f"{MODULES[where]} has no constant {name}")
             saved.append((module, name, getattr(module, name)))
             setattr(module, name, value)
         robot = load_robot()
@@ -176,7 +203,7 @@ def judge(runs: Runs) -> Verdict:
 INCLINE_OBSERVATIONS = ("incline much slower", "incline stands more")
 
 
-def plot(verdicts: list[Verdict], path: Path) -> None:
+def plot(verdicts: list[Verdict], path: Path, n_parameters: int = len(PARAMETERS)) -> None:
     """Scatter the configurations: incline - uneven gap against the incline's speed ratio.
 
     The thesis's robot sits at +8 points and ≈ 0.46; the target is the right of the
@@ -205,7 +232,7 @@ def plot(verdicts: list[Verdict], path: Path) -> None:
     ax.scatter([8.0], [3.0 / 6.5], marker="*", s=220, c="tab:red", label="thesis (6.2.2)")
     ax.set_xlabel("incline − uneven walking quality, worst of seeds 1–3 (points)")
     ax.set_ylabel("incline speed / flat speed (mean of seeds)")
-    ax.set_title(f"{len(verdicts)} configurations of {len(PARAMETERS)} constants")
+    ax.set_title(f"{len(verdicts)} configurations of {n_parameters} constants")
     ax.legend(loc="upper left", fontsize=8)
     ax.grid(alpha=0.3)
     fig.tight_layout()
@@ -213,8 +240,17 @@ def plot(verdicts: list[Verdict], path: Path) -> None:
     plt.close(fig)
 
 
-def draw(rng: random.Random) -> Config:
-    return {f"{w}.{n}": round(rng.uniform(lo, hi), 4) for w, n, lo, hi in PARAMETERS}
+def draw(
+    rng: random.Random, parameters: tuple[tuple[str, str, float, float], ...] = PARAMETERS
+) -> Config:
+    """One configuration: each parameter uniform within its range (integers for int bounds)."""
+    out: Config = {}
+    for w, n, lo, hi in parameters:
+        if isinstance(lo, int) and isinstance(hi, int):
+            out[f"{w}.{n}"] = rng.randint(lo, hi)
+        else:
+            out[f"{w}.{n}"] = round(rng.uniform(lo, hi), 4)
+    return out
 
 
 def study(configs: list[Config], workers: int, out: TextIO = sys.stdout) -> list[Verdict]:
@@ -263,20 +299,25 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=1, help="seed of the draw")
     ap.add_argument("--workers", type=int, default=2, help="worker processes")
     ap.add_argument("--baseline", action="store_true", help="only the model as derived")
+    ap.add_argument(
+        "--floor", action="store_true",
+        help="vary the uneven floor's layout instead of the model's and controller's constants",
+    )
     ap.add_argument("--csv", type=Path, help="write each configuration and its verdict here")
     ap.add_argument("--plot", type=Path, help="write the scatter of the verdicts (PNG/SVG/PDF)")
     args = ap.parse_args(argv)
     if args.configs < 1 or args.workers < 1:
         ap.error("--configs and --workers must be at least 1")
     rng = random.Random(args.seed)
-    configs = [{}] if args.baseline else [draw(rng) for _ in range(args.configs)]
+    parameters = FLOOR_PARAMETERS if args.floor else PARAMETERS
+    configs = [{}] if args.baseline else [draw(rng, parameters) for _ in range(args.configs)]
     verdicts = study(configs, args.workers)
     summarise(verdicts)
     if args.plot:
-        plot(verdicts, args.plot)
+        plot(verdicts, args.plot, len(parameters))
         print(f"wrote {args.plot}")
     if args.csv:
-        keys = [f"{w}.{n}" for w, n, _, _ in PARAMETERS]
+        keys = [f"{w}.{n}" for w, n, _, _ in parameters]
         with args.csv.open("w", newline="") as f:
             w = csv.writer(f)
             w.writerow([*keys, *(f"gap_seed{s}" for s in SEEDS), "incline_speed_ratio",

@@ -2,14 +2,25 @@
 
 from __future__ import annotations
 
+import random
 from pathlib import Path
 
 import pytest
 
 import hil.model.body as body_module
 import hil.model.robot as robot_module
+import hil.terrain as terrain_module
 from hil.closed_loop import run
-from studies.terrain_order import SEEDS, TERRAINS, Outcome, judge, plot, walk
+from studies.terrain_order import (
+    FLOOR_PARAMETERS,
+    SEEDS,
+    TERRAINS,
+    Outcome,
+    draw,
+    judge,
+    plot,
+    walk,
+)
 
 pytestmark = pytest.mark.scenario
 
@@ -73,3 +84,19 @@ def test_the_verdicts_are_plotted_against_the_incline_speed_ratio(tmp_path: Path
     out = tmp_path / "order.png"
     plot([thesis_like, too_fast], out)
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_a_floor_configuration_changes_only_the_uneven_ground_and_is_then_undone() -> None:
+    config = draw(random.Random(3), FLOOR_PARAMETERS)
+    assert isinstance(config["terrain._UNEVEN_MIN_PER_CELL"], int)
+    before = terrain_module._HEIGHT_MIN_FRACTION
+    # every object the full 31 mm, in a denser floor: harder to walk
+    harsh = {"terrain._HEIGHT_MIN_FRACTION": 1.0, "terrain._UNEVEN_MIN_PER_CELL": 7}
+    assert walk(harsh, "uneven", 1).quality < walk({}, "uneven", 1).quality - 0.03
+    assert walk(harsh, "flat", 1) == walk({}, "flat", 1)
+    assert before == terrain_module._HEIGHT_MIN_FRACTION
+
+
+def test_a_constant_in_an_unknown_place_is_refused() -> None:
+    with pytest.raises(KeyError, match="unknown place"):
+        walk({"gateway.SOMETHING": 1.0}, "flat", 1)
