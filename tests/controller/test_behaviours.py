@@ -32,6 +32,13 @@ def standing(p: float = 0.0, leg_name: str = "LF") -> LegContext:
     return c
 
 
+def scheduled(p: float, phase: int, cycle: int = 1) -> LegContext:
+    """A standing leg at swing position ``p`` that the CPP has just given ``phase``."""
+    c = standing(p)
+    c.owed, c.phase, c.cycle = True, phase, cycle
+    return c
+
+
 def trace(
     sub: Subsumption[LegContext, Out], ctx: LegContext, ticks: int, start: int = 0
 ) -> list[tuple[str, str, Out]]:
@@ -67,8 +74,7 @@ def test_stand_locks_every_cylinder_and_is_reissued_after_its_timeout() -> None:
 
 def test_forward_runs_prepare_swing_finish_with_thesis_outputs() -> None:
     sub = leg("LF")
-    ctx = standing(0.0)
-    ctx.owed, ctx.phase, ctx.cycle = True, 0, 1
+    ctx = scheduled(0.0, phase=0)
     rows = trace(sub, ctx, 1)
     assert rows[0][:2] == ("Forward", "prepare") and rows[0][2] == (EF, EF, L, EF)
     rows = trace(sub, ctx, T(TMO.forward_prepare), start=1)
@@ -196,8 +202,7 @@ def test_protect_pre_empts_every_other_behaviour(active: str) -> None:
 
 def test_forward_suppressed_by_balance_resumes_once_balance_is_done() -> None:
     sub = leg()
-    ctx = standing(0.0)
-    ctx.owed, ctx.phase, ctx.cycle = True, 0, 1
+    ctx = scheduled(0.0, phase=0)
     sub.step(ctx, 0)
     ctx.tilt, ctx.corner = True, 1
     sub.step(ctx, 1)
@@ -209,8 +214,7 @@ def test_forward_suppressed_by_balance_resumes_once_balance_is_done() -> None:
 
 def test_a_forward_still_running_at_the_next_firing_finishes_before_backward() -> None:
     sub = leg()
-    ctx = standing(0.0)
-    ctx.owed, ctx.phase, ctx.cycle = True, 0, 1
+    ctx = scheduled(0.0, phase=0)
     sub.step(ctx, 0)
     ctx.phase, ctx.cycle = 3, 2  # the CPP fired again: phase 3, latch set
     sub.step(ctx, 1)
@@ -297,8 +301,7 @@ def test_the_protect_stage_ends_at_its_timeout() -> None:
 
 def test_a_forward_restarted_in_its_cycle_does_not_push_alpha_beta_out_again() -> None:
     sub = leg()
-    ctx = standing(0.0)
-    ctx.owed, ctx.phase, ctx.cycle = True, 0, 1
+    ctx = scheduled(0.0, phase=0)
     assert sub.step(ctx, 0) == (EF, EF, L, EF)  # the first prepare pushes α β δ out
     ctx.tilt, ctx.corner = True, 1
     sub.step(ctx, 1)
@@ -317,8 +320,7 @@ def test_a_forward_restarted_in_its_cycle_does_not_push_alpha_beta_out_again() -
 
 def test_a_backward_push_resumed_after_balance_in_its_cycle_keeps_its_stall_timer() -> None:
     sub = leg()
-    ctx = standing(1.0)
-    ctx.owed, ctx.phase, ctx.cycle = True, 3, 1
+    ctx = scheduled(1.0, phase=3)
     sub.step(ctx, 0)
     assert sub.active is not None and sub.active.name == "Backward"
     ctx.still = T(TMO.stall) - 2  # the push has hardly moved the swing for a while
@@ -336,8 +338,7 @@ def test_a_backward_push_resumed_after_balance_in_its_cycle_keeps_its_stall_time
 
 def test_a_backward_push_of_a_new_cycle_starts_a_fresh_stall_timer() -> None:
     sub = leg()
-    ctx = standing(1.0)
-    ctx.owed, ctx.phase, ctx.cycle = True, 3, 1
+    ctx = scheduled(1.0, phase=3)
     ctx.still = T(TMO.stall) - 2
     sub.step(ctx, 0)
     assert sub.active is not None and sub.active.name == "Backward"
@@ -346,8 +347,7 @@ def test_a_backward_push_of_a_new_cycle_starts_a_fresh_stall_timer() -> None:
 
 def test_the_swing_ends_on_position_d_itself() -> None:
     sub = leg()
-    ctx = standing(0.0)
-    ctx.owed, ctx.phase, ctx.cycle = True, 0, 1
+    ctx = scheduled(0.0, phase=0)
     trace(sub, ctx, T(TMO.forward_prepare) + 1)
     t = T(TMO.forward_prepare) + 1
     ctx.p = ROBOT.gait.d - ROBOT.gait.tolerance / 2  # within tolerance, but short of d
@@ -360,8 +360,7 @@ def test_the_swing_ends_on_position_d_itself() -> None:
 
 def test_a_stalled_backward_push_gives_up_and_the_leg_stands() -> None:
     sub = leg()
-    ctx = standing(1.0)
-    ctx.owed, ctx.phase, ctx.cycle = True, 3, 1
+    ctx = scheduled(1.0, phase=3)
     sub.step(ctx, 0)
     assert sub.active is not None and sub.active.name == "Backward"
     ctx.still = T(TMO.stall) - 1  # the swing has not moved for almost the stall time
