@@ -5,26 +5,45 @@ Arduino Mega 2560 is used; with none attached, the built-in simulated robot
 (``hilsim://robot``: the Python virtual device with the kinematic stub behind it).
 The session is recorded to MCAP (``--log``, default ``sessions/<time>.mcap``) and a
 summary of what happened is printed.
+
+Every input is checked before anything is opened or created.  Exit codes: 0 the session
+ended as asked; 1 it was stopped by a fault (link lost for good, device latched SAFE, no
+device); 2 it could not start (bad input, a port that cannot be opened or is in use);
+3 recording failed (the robot was stopped safely, the log is incomplete); 4 an internal
+error (a bug: the robot was e-stopped first); 5 the operator's e-stop; 128 + N stopped by
+signal N (130 SIGINT, 143 SIGTERM, 129 SIGHUP), always after the safe stop.
 """
 
 from __future__ import annotations
 
 import argparse
+import math
+import os
 import sys
 import time
+import traceback
+import urllib.parse
 from pathlib import Path
 from typing import Any
 
 from firmware_proto.messages import Config
 from gateway.exceptions import GatewayError
 from gateway.link import SerialLink
-from gateway.recorder import SessionRecorder
+from gateway.recorder import check_log_path
 from gateway.runner import GatewayRunner, RunnerConfig, RunSummary
 
 #: USB VID:PID of Arduino Mega 2560 boards (genuine and common clones' CDC bridges).
 ROBOT_USB_IDS = {(0x2341, 0x0042), (0x2341, 0x0010), (0x2A03, 0x0042), (0x2341, 0x0242)}
 CODE_NAMES = {1: "Backward@1", 2: "Backward@2", 3: "Backward@3", 4: "Forward", 5: "Stand",
               6: "Balance", 7: "LegDown", 8: "Protect"}
+OUTCOME_TEXT = {"completed": "ended as asked", "fault": "stopped by a fault",
+                "recorder_failed": "stopped because recording failed",
+                "internal_error": "stopped by an internal error (a bug)",
+                "estop": "stopped by the operator's e-stop", "signal": "stopped by a signal"}
+
+
+class UsageError(Exception):
+    """A bad flag or a combination of flags that would have no effect."""
 
 
 def find_robot_port() -> str | None:
@@ -37,24 +56,214 @@ def find_robot_port() -> str | None:
     return None
 
 
-def register(sub: Any) -> None:
-    p = sub.add_parser("run", help="drive the robot (or the built-in simulated robot) and log",
-                       description=__doc__)
+def is_simulated(url: str) -> bool:
+    """True for ports that can only be a simulated robot: ``hilsim://``, ``loop://``, a pty
+    (the virtual device or the firmware in simavr), python-can's software buses."""
+    if url.startswith(("hilsim://", "loop://", "can://virtual/", "can://udp_multicast/")):
+        return True
+    return os.path.realpath(url).startswith("/dev/pts/")
+
+
+def _positive_float(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not math.isfinite(v) or v <= 0:
+        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text}")
+    return v
+
+
+def _nonneg_float(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not math.isfinite(v) or v < 0:
+        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text}")
+    return v
+
+
+def _int_in(lo: int, hi: int) -> Any:
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+        if not lo <= v <= hi:
+            raise argparse.ArgumentTypeError(f"must be within {lo}..{hi}, got {v}")
+        return v
+
+    return parse
+
+
+def add_session_options(p: argparse.ArgumentParser) -> None:
+    """The options of a gateway session shared by ``run`` and the operator's commands."""
     p.add_argument("--port", default="auto",
                    help="device URL: /dev/ttyACM0, socket://host:port, hilsim://robot?terrain=flat,"
-                        " or auto (the robot if attached, else the simulated robot)")
-    p.add_argument("--baud", type=int, default=1_000_000)
-    p.add_argument("--duration", type=float, default=10.0, help="seconds to run (default 10)")
+                        " can://INTERFACE/CHANNEL?node=1, or auto (the robot if attached, else"
+                        " the simulated robot)")
+    p.add_argument("--baud", type=_int_in(1, 20_000_000), default=1_000_000)
+    p.add_argument("--robot", type=Path, default=None, help="robot description TOML")
+    p.add_argument("--terrain", default=None,
+                   help="terrain of the built-in simulated robot (default flat)")
+    p.add_argument("--seed", type=_int_in(0, 2**63 - 1), default=None,
+                   help="seed of the simulated robot and of the learner (any integer >= 0)")
+    p.add_argument("--session", type=_int_in(1, 0xFFFF), default=None,
+                   help="session id of the first connection (default: a fresh random one "
+                        "for every connection)")
+    p.add_argument("--reconnect", type=_nonneg_float, default=30.0, metavar="SECONDS",
+                   help="after a link loss, try to get the device back for this long "
+                        "(default 30; 0 = end the session)")
+    p.add_argument("--rearm", choices=("operator", "auto"), default="operator",
+                   help="after a reconnect or a watchdog trip: wait for the operator (default)"
+                        " or re-arm at once (auto: simulated robots only)")
+    p.add_argument("--link-loss", type=_positive_float, default=0.5, metavar="SECONDS",
+                   help="no STATE for this long means the link is lost (default 0.5)")
+    p.add_argument("--no-rt", action="store_true",
+                   help="skip the real-time self-test (SCHED_FIFO, mlockall, timer slack)")
+    p.add_argument("--rt-priority", type=_int_in(1, 99), default=50)
+    p.add_argument("--cpu", type=_int_in(0, 4095), default=None,
+                   help="pin the loop's thread to this CPU")
+
+
+def register(sub: Any) -> None:
+    p = sub.add_parser("run", help="drive the robot (or the built-in simulated robot) and log",
+                       description=__doc__,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_session_options(p)
+    p.add_argument("--duration", type=_positive_float, default=10.0,
+                   help="seconds to run (default 10)")
     p.add_argument("--log", default="auto",
                    help="MCAP session file (default sessions/session-<time>.mcap; 'none' = off)")
-    p.add_argument("--robot", type=Path, default=None, help="robot description TOML")
-    p.add_argument("--wci", type=int, default=None, help="walking cycle interval, ms")
+    p.add_argument("--wci", type=_int_in(1, 10_000), default=None,
+                   help="walking cycle interval, ms (not with --learn)")
     p.add_argument("--learn", action="store_true", help="let the Sarsa learner choose the WCI")
-    p.add_argument("--seed", type=int, default=None, help="learner seed")
-    p.add_argument("--terrain", default="flat", help="terrain of the simulated robot")
-    p.add_argument("--session", type=int, default=1)
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     p.set_defaults(func=run)
+
+
+def resolve_port(args: argparse.Namespace) -> tuple[str, bool]:
+    """The device URL to open, and whether it is the built-in simulated robot.
+
+    Raises :class:`UsageError` for flags that would have no effect with that port.
+    """
+    url = args.port
+    builtin = False
+    if url == "auto":
+        found = find_robot_port()
+        if found:
+            if args.terrain is not None:
+                raise UsageError(f"a robot is attached at {found}; --terrain applies to the "
+                                 "simulated robot only (give --port hilsim://robot to use it)")
+            url = found
+        else:
+            url, builtin = "hilsim://robot", True
+    if url.startswith("hilsim://"):
+        parts = urllib.parse.urlsplit(url)
+        query = urllib.parse.parse_qs(parts.query)
+        name = parts.netloc or parts.path.lstrip("/")
+        if name in ("", "robot"):
+            builtin = True
+            if args.terrain is not None and "terrain" in query:
+                raise UsageError(f"--terrain {args.terrain} and the port's terrain="
+                                 f"{query['terrain'][0]} disagree; give one of them")
+            if args.seed is not None and "seed" in query:
+                raise UsageError("--seed and the port's seed= both given; give one of them")
+            extra = {}
+            if "terrain" not in query:
+                extra["terrain"] = args.terrain or "flat"
+            if "seed" not in query:
+                extra["seed"] = str(1 if args.seed is None else args.seed)
+            if extra:
+                sep = "&" if parts.query else "?"
+                url = url + sep + urllib.parse.urlencode(extra)
+    if not builtin and args.terrain is not None:
+        raise UsageError(f"--terrain applies to the built-in simulated robot only; with "
+                         f"--port {args.port} set the terrain where that device runs (e.g. "
+                         "'fourphase device serve --terrain T')")
+    learning = bool(getattr(args, "learn", False))
+    if not builtin and args.seed is not None and not learning:
+        raise UsageError(f"--seed has no effect here: {args.port} is not the built-in "
+                         "simulated robot and the learner is off (--learn)")
+    if args.rearm == "auto" and not is_simulated(url):
+        raise UsageError(f"--rearm auto is for unattended simulated robots; on {url} the "
+                         "operator re-arms after a reconnect (a pneumatic robot does not "
+                         "start moving by itself)")
+    return url, builtin
+
+
+def _log_path(arg: str) -> Path | None:
+    if arg == "none":
+        return None
+    if arg == "auto":
+        return Path("sessions") / time.strftime("session-%Y%m%d-%H%M%S.mcap")
+    return Path(arg)
+
+
+def run(args: argparse.Namespace) -> int:
+    from gateway.controller import Controller
+    from gateway.robot import load_robot
+
+    def refuse(text: str) -> int:
+        print(f"fourphase run: {text}", file=sys.stderr)
+        return 2
+
+    if args.learn and args.wci is not None:
+        return refuse("--wci has no effect with --learn (the learner picks the interval); "
+                      "give one of them")
+    try:
+        url, builtin = resolve_port(args)
+        log_path = _log_path(args.log)
+        if log_path is not None:
+            check_log_path(log_path)
+        robot = load_robot(args.robot)
+        controller = Controller(robot, wci_ms=args.wci, learn=args.learn or None,
+                                seed=args.seed)
+        config = RunnerConfig(
+            session=args.session, duration_s=args.duration, device=Config(rate_hz=robot.tick_hz),
+            link_loss_s=args.link_loss, reconnect_s=args.reconnect, rearm=args.rearm,
+            realtime=not args.no_rt, rt_priority=args.rt_priority, rt_cpu=args.cpu)
+    except (UsageError, GatewayError, ValueError, OSError) as exc:
+        return refuse(str(exc))
+    print("device: no robot attached; using the built-in simulated robot" if builtin and
+          args.port == "auto" else f"device: {url}", flush=True)
+    try:
+        link = SerialLink.open(url, baudrate=args.baud)
+    except GatewayError as exc:
+        return refuse(str(exc))
+    recorder = None
+    try:
+        if log_path is not None:
+            from gateway.record_worker import BackgroundRecorder
+
+            recorder = BackgroundRecorder(log_path, metadata={
+                "robot": {"name": robot.name, "description": _robot_text(args.robot)},
+                "run": {"url": url, "wci_ms": args.wci, "learn": args.learn, "seed": args.seed,
+                        "duration_s": args.duration}})
+            recorder.add_attachment("robot.toml", "application/toml",
+                                    _robot_text(args.robot).encode())
+    except GatewayError as exc:
+        link.close()
+        return refuse(str(exc))
+    runner = GatewayRunner(link, controller, recorder, config,
+                           progress=None if args.quiet else _progress,
+                           announce=lambda line: print(f"  {line}", flush=True))
+    print(f"running {args.duration:g} s on {url} at {robot.tick_hz} Hz"
+          + (f", logging to {log_path}" if log_path else ""), flush=True)
+    summary = runner.run()
+    plant_note = _simulated_robot_note(runner.link, summary)
+    runner.link.close()
+    failure = runner.close_log(str(log_path) if log_path else None)
+    if log_path is not None and summary.samples == 0 and failure is None and not summary.caps:
+        log_path.unlink(missing_ok=True)  # nothing was ever connected: nothing to keep
+        summary.log = None
+    _print_summary(summary, controller)
+    if plant_note:
+        print(plant_note)
+    if summary.outcome == "internal_error" and runner.error is not None:
+        traceback.print_exception(runner.error, file=sys.stderr)
+    return summary.exit_code
 
 
 def _progress(s: RunSummary) -> None:
@@ -64,72 +273,9 @@ def _progress(s: RunSummary) -> None:
           f" late {s.late:3d}  pss {obs.get('pss', '----')}  {legs}", flush=True)
 
 
-def run(args: argparse.Namespace) -> int:
-    from gateway.controller import Controller
-    from gateway.robot import load_robot
-
-    try:
-        robot = load_robot(args.robot)
-    except GatewayError as exc:
-        print(f"fourphase run: {exc}", file=sys.stderr)
-        return 2
-    url = args.port
-    if url == "auto":
-        found = find_robot_port()
-        url = found if found else f"hilsim://robot?terrain={args.terrain}&seed={args.seed or 1}"
-        print(f"device: {found}" if found else
-              "device: no robot attached; using the built-in simulated robot")
-    log_path: Path | None
-    if args.log == "none":
-        log_path = None
-    elif args.log == "auto":
-        log_path = Path("sessions") / time.strftime("session-%Y%m%d-%H%M%S.mcap")
-    else:
-        log_path = Path(args.log)
-    try:
-        controller = Controller(robot, wci_ms=args.wci, learn=args.learn or None, seed=args.seed)
-        link = SerialLink.open(url, baudrate=args.baud)
-    except (GatewayError, ValueError) as exc:
-        print(f"fourphase run: {exc}", file=sys.stderr)
-        return 2
-    recorder: SessionRecorder | None = None
-    summary: RunSummary | None = None
-    code = 0
-    try:
-        if log_path is not None:
-            recorder = SessionRecorder(log_path, metadata={
-                "robot": {"name": robot.name, "description": _robot_text(args.robot)},
-                "run": {"url": url, "wci_ms": args.wci, "learn": args.learn, "seed": args.seed,
-                        "duration_s": args.duration}})
-        config = RunnerConfig(session=args.session, duration_s=args.duration,
-                              device=Config(rate_hz=robot.tick_hz))
-        runner = GatewayRunner(link, controller, recorder, config,
-                               progress=None if args.quiet else _progress)
-        print(f"running {args.duration:g} s on {url} at {robot.tick_hz} Hz"
-              + (f", logging to {log_path}" if log_path else ""), flush=True)
-        try:
-            summary = runner.run()
-        finally:
-            summary = runner.summary
-    except GatewayError as exc:
-        print(f"fourphase run: {exc}", file=sys.stderr)
-        code = 1
-    finally:
-        plant_note = _simulated_robot_note(link, summary)
-        link.close()
-        if recorder is not None:
-            recorder.close(summary.to_dict() if summary is not None else None)
-    if summary is not None:
-        summary.log = str(log_path) if log_path else None
-        _print_summary(summary, controller)
-        if plant_note:
-            print(plant_note)
-    return code
-
-
 def _simulated_robot_note(link: SerialLink, summary: RunSummary | None) -> str:
     """What the simulated robot did, when the port is ``hilsim://`` with the robot model."""
-    device = getattr(link.port, "device", None)
+    device = getattr(link.port, "_device", None)
     plant = getattr(device, "plant", None)
     distance = getattr(plant, "distance_m", None)
     if distance is None or summary is None or summary.wall_s <= 0:
@@ -147,13 +293,24 @@ def _robot_text(path: Path | None) -> str:
     return (files("gateway") / "robots" / "peng2006.toml").read_text(encoding="utf-8")
 
 
+def _us(v: float | None) -> str:
+    return "-" if v is None else f"{v:.0f} us"
+
+
 def _print_summary(s: RunSummary, controller: Any) -> None:
     print(f"\nsession on {s.url}: {s.stop_reason}, {s.wall_s:.1f} s")
+    print(f"  outcome: {OUTCOME_TEXT.get(s.outcome, s.outcome)} (exit code {s.exit_code})")
+    print(f"  safe stop: {s.safe_stop or 'nothing to stop'}")
     print(f"  samples {s.samples}, answered {s.answered}, skipped {s.skipped}, lost {s.lost},"
           f" device-late {s.late}, degraded to Stand {s.degraded}")
-    print(f"  command latency at the device: p50 {s.latency_us_p50:.0f} us,"
-          f" p99 {s.latency_us_p99:.0f} us; controller step p50 {s.step_us_p50:.0f} us,"
-          f" p99 {s.step_us_p99:.0f} us")
+    if s.reconnects or s.segments > 1:
+        print(f"  link lost and back {s.reconnects} time(s), {s.link_lost_s:.2f} s without link;"
+              f" {s.segments} connections in one log")
+    if s.foreign_frames:
+        print(f"  ignored {s.foreign_frames} frames of another session")
+    print(f"  command latency at the device: p50 {_us(s.latency_us_p50)},"
+          f" p99 {_us(s.latency_us_p99)}; host receive->send p50 {_us(s.host_us_p50)},"
+          f" p99 {_us(s.host_us_p99)}")
     if s.device_counters:
         c = s.device_counters
         print(f"  device counters: crc {c['crc_errors']}, framing {c['framing_errors']},"
@@ -166,5 +323,7 @@ def _print_summary(s: RunSummary, controller: Any) -> None:
             parts = ", ".join(f"{CODE_NAMES.get(k, f'code {k}')} {v}"
                               for k, v in enumerate(counts) if v)
             print(f"  {leg}: {parts}")
+    if s.recorder_failure:
+        print(f"  RECORDING FAILED: {s.recorder_failure}")
     if s.log:
         print(f"  session log: {s.log}")

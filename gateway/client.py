@@ -9,6 +9,7 @@ STATE/CMD itself.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 from firmware_proto import SCHEMA_HASH, Frame
@@ -64,22 +65,39 @@ class DeviceClient:
         self.timeout = timeout
         self.caps: Caps | None = None
         self.boot_count: int | None = None
+        #: called with every frame that arrived while waiting for an answer and was not it
+        #: (the STATEs streamed meanwhile, for the recorder)
+        self.on_other_frame: Callable[[Frame], None] | None = None
 
     # ------------------------------------------------------------------ helpers
-    def _request(self, msg: Message, answer: type[Message]) -> Frame:
+    def _wait(self, predicate: Callable[[Frame], bool], timeout: float) -> Frame | None:
+        frame, seen = self.link.wait_for(predicate, timeout)
+        hook = self.on_other_frame
+        if hook is not None:
+            for f in seen:
+                if f is not frame:
+                    hook(f)
+        return frame
+
+    def _request(self, msg: Message, answer: type[Message], timeout: float | None = None
+                 ) -> Frame:
+        timeout = self.timeout if timeout is None else timeout
         seq = self.link.send(msg)
+        session = self.link.session
 
         def matches(f: Frame) -> bool:
+            if f.session not in (session, 0) and not isinstance(f.msg, Pong):
+                return False  # another session's answer is not ours (0: a device that lost it)
             if isinstance(f.msg, Error) and f.msg.ref_type == int(msg.TYPE):
                 return True
             if isinstance(f.msg, Ack):
                 return f.msg.ref_type == int(msg.TYPE) and f.msg.ref_seq == seq
             return isinstance(f.msg, answer)
 
-        frame, _ = self.link.wait_for(matches, self.timeout)
+        frame = self._wait(matches, timeout)
         if frame is None:
             raise DeviceRefusedError(
-                f"{self.link.url}: no answer to {msg.TYPE.name} within {self.timeout:.1f} s")
+                f"{self.link.url}: no answer to {msg.TYPE.name} within {timeout:.1f} s")
         if isinstance(frame.msg, Error):
             raise DeviceRefusedError(
                 f"device refused {msg.TYPE.name}: {error_name(frame.msg.code)}: "
@@ -103,7 +121,7 @@ class DeviceClient:
             return isinstance(f.msg, Caps) or (
                 isinstance(f.msg, Error) and f.msg.ref_type == int(MsgType.HELLO))
 
-        frame, _ = self.link.wait_for(answer, self.timeout)
+        frame = self._wait(answer, self.timeout)
         if frame is None:
             raise HandshakeError(f"{self.link.url}: no CAPS within {self.timeout:.1f} s "
                                  "(is a fourphase device on this port, at this baud rate?)")
@@ -137,17 +155,17 @@ class DeviceClient:
     def configure(self, config: Config) -> None:
         self._request(config, Ack)
 
-    def arm(self) -> None:
-        self._request(Arm(), Ack)
+    def arm(self, timeout: float | None = None) -> None:
+        self._request(Arm(), Ack, timeout)
 
-    def disarm(self) -> None:
-        self._request(Disarm(), Ack)
+    def disarm(self, timeout: float | None = None) -> None:
+        self._request(Disarm(), Ack, timeout)
 
-    def estop(self) -> None:
-        self._request(Estop(), Ack)
+    def estop(self, timeout: float | None = None) -> None:
+        self._request(Estop(), Ack, timeout)
 
-    def counters(self) -> Counters:
-        msg = self._request(GetCounters(), Counters).msg
+    def counters(self, timeout: float | None = None) -> Counters:
+        msg = self._request(GetCounters(), Counters, timeout).msg
         assert isinstance(msg, Counters)
         return msg
 

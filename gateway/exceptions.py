@@ -55,5 +55,32 @@ class RecorderError(GatewayError):
     """A session log cannot be written (exists already, unwritable, closed)."""
 
 
+class RecorderWriteError(RecorderError):
+    """Writing the session log failed mid-session (a full disk, an I/O error).
+
+    ``recorded`` says, in words, how much of the session is safely in the file.
+    """
+
+    def __init__(self, message: str, recorded: str = "") -> None:
+        super().__init__(message)
+        self.recorded = recorded
+
+
 class LinkLostError(LinkClosedError):
     """No STATE arrived for longer than the link-loss timeout: the loop stopped."""
+
+
+class LinkBusyError(LinkError):
+    """The port is held by another program (another gateway): one writer per robot."""
+
+
+class ReconnectGaveUpError(LinkError):
+    """The link was lost and did not come back within the reconnect time."""
+
+
+class DeviceTakenError(GatewayError):
+    """Another host opened a new session on the device while this one was running."""
+
+
+class SessionStopped(GatewayError):
+    """The session was asked to stop (a signal, the operator) before it could start."""

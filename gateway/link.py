@@ -10,7 +10,9 @@ from __future__ import annotations
 
 import contextlib
 import importlib
+import threading
 import time
+from collections.abc import Callable
 from importlib.metadata import entry_points
 from typing import Any
 
@@ -18,7 +20,7 @@ import serial
 
 from firmware_proto import Frame, FrameDecoder, encode
 from firmware_proto.messages import Message
-from gateway.exceptions import LinkClosedError, LinkError
+from gateway.exceptions import LinkBusyError, LinkClosedError, LinkError, SessionStopped
 
 DEFAULT_BAUD = 1_000_000
 _registered = False
@@ -39,8 +41,14 @@ def register_url_handlers() -> None:
     _registered = True
 
 
-def open_port(url: str, baudrate: int = DEFAULT_BAUD, timeout: float = 0.05) -> Any:
-    """Open ``url`` with pyserial, turning its errors into one clear :class:`LinkError`."""
+def open_port(url: str, baudrate: int = DEFAULT_BAUD, timeout: float = 0.05, *,
+              exclusive: bool = True) -> Any:
+    """Open ``url`` with pyserial, turning its errors into one clear :class:`LinkError`.
+
+    Serial ports are opened ``exclusive`` (pyserial's ``flock``): one writer per robot.  A
+    port another program holds raises :class:`LinkBusyError` naming it, and that program
+    is left alone.  (A CAN bus is shared by nature; sessions keep writers apart there.)
+    """
     if url.startswith("can://"):
         from gateway.can_link import open_can_port
 
@@ -48,8 +56,13 @@ def open_port(url: str, baudrate: int = DEFAULT_BAUD, timeout: float = 0.05) -> 
     register_url_handlers()
     try:
         return serial.serial_for_url(url, baudrate=baudrate, timeout=timeout,
-                                     write_timeout=1.0)
+                                     write_timeout=1.0, exclusive=exclusive or None)
     except (serial.SerialException, ValueError, OSError) as exc:
+        text = str(exc)
+        if "exclusively lock" in text or "already running" in text:
+            raise LinkBusyError(
+                f"{url} is in use by another program (another fourphase gateway?): one "
+                "writer per robot; stop the other one first. It was left alone.") from exc
         raise LinkError(f"cannot open device {url!r}: {exc}") from exc
 
 
@@ -61,31 +74,43 @@ class SerialLink:
     counters say what arrived corrupt.
     """
 
-    def __init__(self, port: Any, url: str = "") -> None:
+    def __init__(self, port: Any, url: str = "", baudrate: int = DEFAULT_BAUD) -> None:
         self.port = port
         self.url = url or str(getattr(port, "portstr", ""))
+        self.baudrate = baudrate
         self.decoder = FrameDecoder()
         self.session = 0
         self.tx_seq = 0
         self.bytes_tx = 0
         self.rx_log: list[bytes] | None = None  #: set to a list to keep every raw chunk read
+        self.tx_log: list[bytes] | None = None  #: set to a list to keep every frame written
+        #: checked while waiting for an answer; True ends the wait with SessionStopped
+        self.should_abort: Callable[[], bool] | None = None
+        self._send_lock = threading.Lock()  # an e-stop may come from the operator's thread
 
     @classmethod
-    def open(cls, url: str, baudrate: int = DEFAULT_BAUD, timeout: float = 0.05) -> SerialLink:
-        return cls(open_port(url, baudrate, timeout), url)
+    def open(cls, url: str, baudrate: int = DEFAULT_BAUD, timeout: float = 0.05, *,
+             exclusive: bool = True) -> SerialLink:
+        return cls(open_port(url, baudrate, timeout, exclusive=exclusive), url, baudrate)
 
     def send(self, msg: Message, session: int | None = None) -> int:
-        """Encode and write one message; returns the header seq it was sent with."""
-        seq = self.tx_seq
-        # A leading delimiter flushes whatever line noise the receiver holds, so that
-        # noise can cost at most itself, never the next frame (spec.md 2).
-        frame = b"\x00" + encode(msg, self.session if session is None else session, seq)
-        self.tx_seq = (seq + 1) & 0xFFFF
-        try:
-            self.port.write(frame)
-        except (serial.SerialException, OSError) as exc:
-            raise LinkClosedError(f"{self.url}: write failed: {exc}") from exc
-        self.bytes_tx += len(frame)
+        """Encode and write one message; returns the header seq it was sent with.
+
+        Safe to call from two threads (the loop and an operator's e-stop).
+        """
+        with self._send_lock:
+            seq = self.tx_seq
+            # A leading delimiter flushes whatever line noise the receiver holds, so that
+            # noise can cost at most itself, never the next frame (spec.md 2).
+            frame = b"\x00" + encode(msg, self.session if session is None else session, seq)
+            self.tx_seq = (seq + 1) & 0xFFFF
+            try:
+                self.port.write(frame)
+            except (serial.SerialException, OSError, ValueError) as exc:
+                raise LinkClosedError(f"{self.url}: write failed: {exc}") from exc
+            self.bytes_tx += len(frame)
+            if self.tx_log is not None:
+                self.tx_log.append(frame)
         return seq
 
     def receive(self, timeout: float | None = None) -> list[Frame]:
@@ -96,7 +121,8 @@ class SerialLink:
         try:
             first = port.read(1)
             rest = port.read(port.in_waiting) if first and port.in_waiting else b""
-        except (serial.SerialException, OSError) as exc:
+        except (serial.SerialException, OSError, ValueError, TypeError) as exc:
+            # pyserial raises TypeError when the fd was closed under it (a vanished port)
             raise LinkClosedError(f"{self.url}: read failed: {exc}") from exc
         data = first + rest
         if not data:
@@ -110,6 +136,8 @@ class SerialLink:
         deadline = time.monotonic() + timeout
         seen: list[Frame] = []
         while True:
+            if self.should_abort is not None and self.should_abort():
+                raise SessionStopped(f"{self.url}: stopped while waiting for the device")
             remaining = deadline - time.monotonic()
             if remaining <= 0:
                 return None, seen

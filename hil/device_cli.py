@@ -3,13 +3,20 @@
 The first line printed is the pty path (``/dev/pts/N``); open it with the gateway
 (``fourphase run --port /dev/pts/N``), pyserial, or a terminal program.  Runs until
 interrupted (or for ``--duration`` seconds).
+
+``--link PATH`` also makes ``PATH`` a symlink to the pty (replacing an old one), as udev's
+``/dev/serial/by-id/...`` names a USB board: a device served again after a restart is found
+at the same path, so a gateway's reconnect reaches it.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import os
 import sys
 import time
+from pathlib import Path
 from typing import Any
 
 from hil.exceptions import HilError
@@ -29,6 +36,10 @@ def register(sub: Any) -> None:
     s.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
     s.add_argument("--can", default=None, metavar="URL",
                    help="serve on a CAN bus instead of a pty: can://INTERFACE/CHANNEL?node=1")
+    s.add_argument("--link", type=Path, default=None, metavar="PATH",
+                   help="also make PATH a symlink to the pty (a stable name across restarts)")
+    s.add_argument("--max-rate", type=int, default=None, metavar="HZ",
+                   help="the highest sample rate the device accepts (default 500)")
     s.set_defaults(func=serve)
 
 
@@ -44,7 +55,16 @@ def serve(args: argparse.Namespace) -> int:
         except (HilError, ValueError) as exc:
             print(f"fourphase device serve: {exc}", file=sys.stderr)
             return 2
+    if args.max_rate is not None and not 1 <= args.max_rate <= 10_000:
+        print("fourphase device serve: --max-rate must be within 1..10000 Hz", file=sys.stderr)
+        return 2
     device = VirtualDevice(plant)
+    if args.max_rate is not None:
+        device.core.max_rate_hz = args.max_rate
+    if args.link is not None and args.can:
+        print("fourphase device serve: --link names a pty; it has no effect with --can",
+              file=sys.stderr)
+        return 2
     if args.can:
         from gateway.exceptions import LinkError
 
@@ -56,6 +76,17 @@ def serve(args: argparse.Namespace) -> int:
         path = args.can
     else:
         path = device.serve_pty()
+        if args.link is not None:
+            try:
+                tmp = args.link.with_name(args.link.name + f".{os.getpid()}.tmp")
+                tmp.unlink(missing_ok=True)
+                os.symlink(path, tmp)
+                os.replace(tmp, args.link)  # atomic: a reconnecting gateway never sees none
+            except OSError as exc:
+                device.close()
+                print(f"fourphase device serve: cannot make {args.link} point at {path}: {exc}",
+                      file=sys.stderr)
+                return 2
     print(path, flush=True)
     print(f"virtual device ({args.plant}) serving on {path}; Ctrl-C to stop", file=sys.stderr,
           flush=True)
@@ -66,5 +97,9 @@ def serve(args: argparse.Namespace) -> int:
     except KeyboardInterrupt:
         pass
     finally:
+        if args.link is not None and not args.can:
+            with contextlib.suppress(OSError):
+                if os.readlink(args.link) == path:
+                    args.link.unlink()
         device.close()
     return 0

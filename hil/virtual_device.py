@@ -55,6 +55,11 @@ class PipeEnd:
     def reset_input(self) -> None:
         self._rx.clear()
 
+    @property
+    def device_gone(self) -> bool:
+        """The device closed its end (it was closed or unplugged) and nothing is left."""
+        return self._rx.closed and len(self._rx) == 0
+
     def close(self) -> None:
         self._tx.close()
 

@@ -1,16 +1,19 @@
 """Re-run a recorded session's controller and check it reproduces the session bit for bit.
 
 The recorded inputs are the STATE frames the host answered (``answered`` in ``/state``)
-and the host's timing decisions (``degraded`` in ``/timing``); the configuration is in the
-session metadata (robot description, WCI, learner flag and seed).  A fresh controller
-fed the same answered states must produce the same commands and observations.
+and the host's timing decisions (``degraded`` and ``stand`` in ``/timing``, and
+``ctrl_seq``, the sequence number the controller was given: across a reconnection the
+device restarts ``sample_seq`` while the controller's time goes on); the configuration is
+in the session metadata (robot description, WCI, learner flag and seed).  A fresh
+controller fed the same answered states must produce the same commands and observations,
+over every segment of a session with gaps.
 """
 
 from __future__ import annotations
 
 import json
 import tomllib
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 from firmware_proto.messages import LOCKED, DeviceState, State, StateFlags, Valve, ValveMode
@@ -77,9 +80,14 @@ def rerun(session: Session, *, strict: bool = False) -> RerunReport:
     equal_cmd = equal_obs = 0
     first: int | None = None
     for i in range(n):
-        result = ctrl.step(state_from_json(states[i]))
-        degraded = bool(timing[i].get("degraded")) if i < len(timing) else False
-        expected = valves_to_json(LOCKED if degraded else result.command)
+        state = state_from_json(states[i])
+        tm = timing[i] if i < len(timing) else {}
+        ctrl_seq = tm.get("ctrl_seq")
+        if ctrl_seq is not None and ctrl_seq != state.sample_seq:
+            state = replace(state, sample_seq=ctrl_seq)
+        result = ctrl.step(state)
+        locked = bool(tm.get("degraded")) or bool(tm.get("stand"))
+        expected = valves_to_json(LOCKED if locked else result.command)
         ok_cmd = expected == cmds[i]["valves"]
         obs = json.loads(json.dumps(result.observation.to_dict()))
         ok_obs = i >= len(observations) or obs == observations[i]

@@ -96,6 +96,9 @@ class Serial(SerialBase):  # type: ignore[misc]
             self._end = self._device.open_pipe()
         except HilUrlError as exc:
             raise SerialException(str(exc)) from exc
+        except HilError as exc:  # a registered device another port holds
+            self._device = None
+            raise SerialException(f"{self.portstr}: {exc}") from exc
         self.is_open = True
 
     def close(self) -> None:
@@ -126,8 +129,12 @@ class Serial(SerialBase):  # type: ignore[misc]
             return b""
         timeout = self._timeout
         if timeout == 0:
-            return self._end.read(min(size, self._end.in_waiting), 0)
-        return self._end.read(size, timeout)
+            data = self._end.read(min(size, self._end.in_waiting), 0)
+        else:
+            data = self._end.read(size, timeout)
+        if not data and self._end.device_gone:
+            raise SerialException(f"{self.portstr}: the virtual device went away")
+        return data
 
     def write(self, data: bytes | bytearray | memoryview) -> int:
         if self._end is None:

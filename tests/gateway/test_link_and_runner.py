@@ -56,8 +56,10 @@ def test_the_loop_answers_every_sample_and_records_a_readable_session(
         runner = GatewayRunner(link, Controller(load_robot()), rec,
                                RunnerConfig(duration_s=None, max_samples=150))
         summary = runner.run()
-        rec.close(summary.to_dict())
+        runner.close_log(str(log))
     assert summary.stop_reason == "sample count reached"
+    assert (summary.outcome, summary.exit_code) == ("completed", 0)
+    assert summary.safe_stop == "DISARM acknowledged"
     assert summary.answered == 150 and summary.lost == 0
     assert summary.latency_us_p50 < 5000
     session = load_session(log)
@@ -116,10 +118,11 @@ def test_a_stall_longer_than_t2_ends_the_run_in_latched_safe(
                                RunnerConfig(duration_s=3.0, device=Config(t2_watchdog_ms=100)))
         summary = runner.run()
     assert summary.stop_reason == "device latched SAFE (watchdog)"
+    assert (summary.outcome, summary.exit_code) == ("fault", 1)
     assert summary.device_counters["wdt_trips"] == 1
 
 
-def test_a_device_that_resets_mid_run_goes_silent_and_stops_the_loop(
+def test_a_device_that_resets_mid_run_goes_silent_and_without_reconnect_ends_the_session(
     device: tuple[str, VirtualDevice]
 ) -> None:
     url, dev = device
@@ -127,21 +130,26 @@ def test_a_device_that_resets_mid_run_goes_silent_and_stops_the_loop(
         runner = GatewayRunner(link, Controller(load_robot()), None,
                                RunnerConfig(duration_s=5.0, link_loss_s=0.3))
         threading.Timer(0.5, dev.reset).start()
-        with pytest.raises(LinkLostError, match="no STATE"):
-            runner.run()
-    assert runner.summary.stop_reason.startswith("fault: ")
-    assert runner.summary.answered > 50
+        summary = runner.run()
+    assert isinstance(runner.error, LinkLostError)
+    assert "no STATE for 0.3 s" in summary.stop_reason
+    assert (summary.outcome, summary.exit_code) == ("fault", 1)
+    assert summary.answered > 50
 
 
-def test_a_link_that_is_pulled_mid_run_stops_the_loop(device: tuple[str, VirtualDevice]) -> None:
+def test_a_link_that_is_pulled_mid_run_without_reconnect_ends_the_session(
+    device: tuple[str, VirtualDevice]
+) -> None:
     url, dev = device
     with SerialLink.open(url) as link:
         runner = GatewayRunner(link, Controller(load_robot()), None,
                                RunnerConfig(duration_s=5.0, link_loss_s=0.3))
         threading.Timer(0.5, dev.close).start()
-        with pytest.raises(LinkClosedError):
-            runner.run()
-    assert runner.summary.stop_reason.startswith("fault: ")
+        summary = runner.run()
+    assert isinstance(runner.error, LinkClosedError)
+    assert summary.stop_reason.startswith("fault: ")
+    assert "went away" in summary.stop_reason
+    assert "did not acknowledge" in summary.safe_stop
 
 
 def test_the_device_applies_exactly_what_the_controller_commanded(
