@@ -287,11 +287,13 @@ class GatewayRunner:
             except RecorderWriteError as exc:
                 self._recorder_failed(exc)
 
-    def _event(self, text: str, level: str = "info", kind: str = "note", **data: Any) -> None:
+    def _event(self, text: str, level: str = "info", kind: str = "note",
+               log_ns: int | None = None, **data: Any) -> None:
         if self._recording:
             assert self.recorder is not None
             try:
-                self.recorder.event(self.now_ns(), text, level, kind, **data)
+                self.recorder.event(self.now_ns() if log_ns is None else log_ns, text, level,
+                                    kind, **data)
             except RecorderWriteError as exc:
                 self._recorder_failed(exc)
 
@@ -520,7 +522,10 @@ class GatewayRunner:
             self.recorder.add_attachment("device_config.json", "application/json",
                                          json.dumps(dev, indent=2).encode(), self.now_ns())
         client.configure(self.config.device)
-        self.core.new_segment(self.now_ns())
+        t = self.now_ns()
+        self.core.new_segment(t)
+        self._event(f"segment {self.core.segment} starts", kind="segment", log_ns=t,
+                    segment=self.core.segment, session=sid)
         self.clock.reset()
         for _ in range(self.config.pings):
             with contextlib.suppress(GatewayError):
