@@ -25,21 +25,18 @@ from __future__ import annotations
 
 import contextlib
 import gc
-import json
-import math
 import queue
 import secrets
 import signal
 import sys
-import threading
 import time
 import traceback
 from collections.abc import Callable, Iterator
-from dataclasses import asdict, dataclass, field
-from typing import Any, Protocol
+from dataclasses import asdict
+from typing import Any
 
 from firmware_proto import Frame
-from firmware_proto.messages import Cmd, Config, Error, Estop, State
+from firmware_proto.messages import Cmd, Error, Estop, State
 from gateway.client import DeviceClient
 from gateway.clock import ClockFit
 from gateway.exceptions import (
@@ -55,125 +52,21 @@ from gateway.exceptions import (
     SessionStopped,
 )
 from gateway.link import SerialLink
-from gateway.loop_core import LoopCore, LoopPolicy, Stepper, StepResultLike
+from gateway.loop_core import LoopCore, Stepper, StepResultLike
 from gateway.realtime import RealtimeReport, realtime_setup
-from gateway.schemas import JsonEncoder
+from gateway.run_config import (
+    EXIT_CODES,
+    OPERATOR_REQUESTS,
+    Recorder,
+    RunnerConfig,
+    RunSummary,
+    percentile,
+)
+from gateway.session_log import SessionLog
+from gateway.signals import StopSignals
 
 __all__ = ["EXIT_CODES", "GatewayRunner", "RunSummary", "RunnerConfig", "StepResultLike",
-           "Stepper"]
-
-#: outcome -> process exit code (a signal N gives 128 + N)
-EXIT_CODES = {"completed": 0, "fault": 1, "recorder_failed": 3, "internal_error": 4,
-              "estop": 5}
-OPERATOR_REQUESTS = ("arm", "rearm", "walk", "stand", "quit", "estop")
-_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
-
-
-class Recorder(Protocol):
-    """What the runner needs of a session recorder (in-process or in a child process)."""
-
-    failure: str | None
-
-    def write(self, topic: str, log_ns: int, data: dict[str, Any] | bytes,
-              publish_ns: int | None = None) -> None: ...
-    def event(self, log_ns: int, text: str, level: str = ..., kind: str = ...,
-              **data: Any) -> None: ...
-    def add_metadata(self, name: str, data: dict[str, Any]) -> None: ...
-    def add_attachment(self, name: str, media_type: str, data: bytes,
-                       log_ns: int = ...) -> None: ...
-    def commit(self) -> None: ...
-    def recorded(self) -> str: ...
-    def close(self, summary: dict[str, Any] | None = ..., log_ns: int | None = ...) -> None: ...
-
-
-@dataclass(frozen=True)
-class RunnerConfig:
-    """How one session runs.  Every field is recorded in the session metadata."""
-
-    session: int | None = None  #: the first connection's session id (None: random)
-    device: Config = field(default_factory=Config)
-    duration_s: float | None = 10.0
-    max_samples: int | None = None
-    miss_window: int = 50  #: answered samples in the sliding window
-    miss_budget: int = 10  #: skipped + late samples in the window before degrading
-    link_loss_s: float = 0.5
-    handshake_timeout_s: float = 2.0
-    switch_interval_s: float = 0.0005  #: GIL hand-over bound while the loop runs
-    gc_every: int = 20  #: answered samples between the loop's own young-generation collections
-    reconnect_s: float = 0.0  #: how long to try to get a lost link back (0: do not)
-    reconnect_backoff_s: tuple[float, float] = (0.05, 1.0)  #: first and longest retry delay
-    rearm: str = "operator"  #: after a reconnect or a watchdog trip: "operator" or "auto"
-    operator: bool = False  #: an operator is present (a console): it arms, re-arms, stops
-    arm_at_start: bool = True
-    walk_at_start: bool = True
-    realtime: bool = False  #: run the real-time self-test (SCHED_FIFO, mlockall, ...)
-    rt_priority: int = 50
-    rt_cpu: int | None = None
-    stop_timeout_s: float = 0.3  #: per request of the safe stop
-    pings: int = 3  #: PING/PONG exchanges at each connection (clock offset, round trip)
-
-    def __post_init__(self) -> None:
-        if self.session is not None and not 1 <= self.session <= 0xFFFF:
-            raise ValueError(f"session must be 1..65535, got {self.session}")
-        if self.duration_s is not None and not (math.isfinite(self.duration_s)
-                                                and self.duration_s > 0):
-            raise ValueError(f"duration_s must be a finite number > 0, got {self.duration_s}")
-        if self.rearm not in ("operator", "auto"):
-            raise ValueError(f"rearm must be 'operator' or 'auto', got {self.rearm!r}")
-        if not (math.isfinite(self.reconnect_s) and self.reconnect_s >= 0):
-            raise ValueError(f"reconnect_s must be a finite number >= 0, got {self.reconnect_s}")
-
-    def policy(self) -> LoopPolicy:
-        return LoopPolicy(self.miss_window, self.miss_budget, self.link_loss_s,
-                          self.device.rate_hz)
-
-
-def _percentile(values: list[float] | list[int], q: float) -> float | None:
-    if not values:
-        return None
-    s = sorted(values)
-    k = min(len(s) - 1, max(0, round(q / 100 * (len(s) - 1))))
-    return float(s[k])
-
-
-@dataclass
-class RunSummary:
-    """What happened in one session."""
-
-    url: str
-    stop_reason: str = ""
-    outcome: str = ""  #: completed, fault, recorder_failed, internal_error, estop, signal
-    exit_code: int = 0
-    wall_s: float = 0.0
-    samples: int = 0  #: STATE frames of this session received
-    answered: int = 0
-    skipped: int = 0  #: received but not answered (the host was behind)
-    lost: int = 0  #: sample_seq numbers never received
-    late: int = 0  #: samples the device flagged LATE
-    degraded: int = 0  #: answered samples commanded Stand by the miss budget
-    standing: int = 0  #: answered samples commanded Stand by the operator
-    segments: int = 0  #: connections (1 + successful reconnections)
-    reconnects: int = 0
-    link_lost_s: float = 0.0  #: time from link loss to a re-armable reconnection, summed
-    foreign_frames: int = 0  #: frames of another session (ignored)
-    latency_us_p50: float | None = None  #: device-measured STATE -> CMD applied
-    latency_us_p99: float | None = None
-    step_us_p50: float | None = None
-    step_us_p99: float | None = None
-    host_us_p50: float | None = None  #: host-measured receive -> send
-    host_us_p99: float | None = None
-    device_counters: dict[str, int] = field(default_factory=dict)
-    decoder_dropped: int = 0
-    caps: dict[str, int] = field(default_factory=dict)
-    log: str | None = None
-    recorder_failure: str | None = None
-    safe_stop: str = ""  #: what the safe stop did
-    last_observation: dict[str, Any] | None = None
-    realtime: dict[str, Any] | None = None
-
-    def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
-
+           "Stepper"]  # the config and summary types live in gateway.run_config
 
 class _LinkDown(Exception):
     """The link is gone (internal: the session reconnects or ends)."""
@@ -239,21 +132,19 @@ class GatewayRunner:
         self._reopen = reopen or (lambda: SerialLink.open(url, baudrate=baud))
         self._t0 = time.monotonic_ns()
         self._start = time.monotonic()
-        self._signal: int | None = None
+        self.signals = StopSignals()
+        self.log = SessionLog(recorder, self.now_ns)
         self._requests: queue.SimpleQueue[str] = queue.SimpleQueue()
         self._side_frames: list[Frame] = []
         self._foreign_run = 0
         self._session_ids: list[int] = []
         self._host_us: list[float] = []
         self._steps: list[float] = []
-        self._enc = JsonEncoder()
+        self._record_us: list[float] = []  #: the loop's time spent recording, per batch
         self._estop_requested = False
         self._gc_prepared = False
         self._dropped_before = 0
-        self._recording = recorder is not None
-        self._recorder_broke: RecorderWriteError | None = None
         self._side_samples = 0
-        self._stopping = False
 
     # ------------------------------------------------------------------ public
     def now_ns(self) -> int:
@@ -276,47 +167,9 @@ class GatewayRunner:
         self._requests.put("estop")
 
     # ------------------------------------------------------------------ recording
-    def _rec(self, topic: str, log_ns: int, data: dict[str, Any] | bytes,
-             publish_ns: int | None = None) -> None:
-        """Record one message off the hot path; a failing recorder stops recording and is
-        raised by the loop at its next iteration (never here, mid-request)."""
-        if self._recording:
-            assert self.recorder is not None
-            try:
-                self.recorder.write(topic, log_ns, data, publish_ns)
-            except RecorderWriteError as exc:
-                self._recorder_failed(exc)
-
     def _event(self, text: str, level: str = "info", kind: str = "note",
                log_ns: int | None = None, **data: Any) -> None:
-        if self._recording:
-            assert self.recorder is not None
-            try:
-                self.recorder.event(self.now_ns() if log_ns is None else log_ns, text, level,
-                                    kind, **data)
-            except RecorderWriteError as exc:
-                self._recorder_failed(exc)
-
-    def _drain_raw(self, now: int) -> None:
-        link = self.link
-        if self._recording:
-            for chunk in link.rx_log or ():
-                self._rec("/link/rx", now, chunk)
-            for frame in link.tx_log or ():
-                self._rec("/link/tx", now, frame)
-        if link.rx_log:
-            link.rx_log.clear()
-        if link.tx_log:
-            link.tx_log.clear()
-
-    def _recorder_failed(self, exc: RecorderWriteError) -> None:
-        """Stop recording (the safe stop must not depend on it) and keep the reason."""
-        self._recording = False
-        if self._recorder_broke is None:
-            self._recorder_broke = exc
-        if self.summary.recorder_failure is None:
-            self.summary.recorder_failure = (f"{exc}; {exc.recorded}" if exc.recorded
-                                             else str(exc))
+        self.log.event(text, level, kind, log_ns, **data)
 
     def _on_other_frame(self, frame: Frame) -> None:
         self._side_frames.append(frame)
@@ -328,8 +181,7 @@ class GatewayRunner:
         for f in frames:
             if isinstance(f.msg, State) and f.session == self.link.session:
                 self._side_samples += 1
-                self._rec("/state", now, self._enc.state(f.msg, False, self.core.segment),
-                          f.msg.t_us * 1000)
+                self.log.state(f.msg, False, self.core.segment, now)
 
     # ------------------------------------------------------------------ the session
     def run(self) -> RunSummary:
@@ -340,29 +192,30 @@ class GatewayRunner:
             self.link.rx_log = []
             self.link.tx_log = []
         estop = False
-        with self._signals(), self._realtime():
+        with self.signals, self._realtime():
             try:
-                self._record_setup()
+                self._setup()
                 s.stop_reason = self._session()
                 if self._estop_requested:
                     s.outcome, estop = "estop", True
-                elif self._signal is not None:
+                elif self.signals.signal is not None:
                     s.outcome = "signal"
                 else:
                     s.outcome = "completed"
             except (KeyboardInterrupt, SessionStopped) as exc:
                 s.outcome = "signal"
-                s.stop_reason = self._signal_text() if self._signal else f"interrupted ({exc})"
+                s.stop_reason = (self.signals.text() if self.signals.signal is not None
+                                 else f"interrupted ({exc})")
             except RecorderWriteError as exc:
-                self._recorder_failed(exc)
+                self.log.failed(exc)
                 s.outcome, s.stop_reason = "recorder_failed", f"recording failed: {exc}"
             except _Held as exc:
                 s.outcome, s.stop_reason = "fault", str(exc)
             except GatewayError as exc:
                 self.error = exc
-                if self._recorder_broke is not None:  # the recorder failed first
+                if self.log.broke is not None:  # the recorder failed first
                     s.outcome = "recorder_failed"
-                    s.stop_reason = f"recording failed: {self._recorder_broke}"
+                    s.stop_reason = f"recording failed: {self.log.broke}"
                 else:
                     s.outcome, s.stop_reason = "fault", f"fault: {exc}"
             except Exception as exc:  # a bug: stop the robot first, report it after
@@ -371,9 +224,9 @@ class GatewayRunner:
                 self.error = exc
                 self._event(s.stop_reason, "error", "internal_error",
                             traceback=traceback.format_exc(limit=20))
-            self._stopping = True  # further signals wait for the (bounded) safe stop
-            if self._recorder_broke is not None and s.outcome != "recorder_failed":
-                s.stop_reason += f" (and recording failed: {self._recorder_broke})"
+            self.signals.stopping = True  # further signals wait for the bounded safe stop
+            if self.log.broke is not None and s.outcome != "recorder_failed":
+                s.stop_reason += f" (and recording failed: {self.log.broke})"
             self._event(s.stop_reason, "info" if s.outcome == "completed" else "error", "stop",
                         outcome=s.outcome)
             self._safe_stop(estop=estop)
@@ -382,36 +235,11 @@ class GatewayRunner:
                 gc.unfreeze()
                 gc.enable()
         if s.outcome == "signal":
-            s.exit_code = 128 + (self._signal or signal.SIGINT)
+            s.exit_code = 128 + (self.signals.signal or signal.SIGINT)
         else:
             s.exit_code = EXIT_CODES[s.outcome]
         self._finish()
         return s
-
-    def _signal_text(self) -> str:
-        assert self._signal is not None
-        return f"stopped by {signal.Signals(self._signal).name}"
-
-    @contextlib.contextmanager
-    def _signals(self) -> Iterator[None]:
-        """SIGINT/SIGTERM/SIGHUP ask the loop to stop (first) or break out at once (second)."""
-        if threading.current_thread() is not threading.main_thread():
-            yield
-            return
-
-        def handler(signum: int, _frame: Any) -> None:
-            if self._stopping:
-                return  # the safe stop is under way and bounded: let it finish
-            if self._signal is not None:
-                raise KeyboardInterrupt(f"second {signal.Signals(signum).name}")
-            self._signal = signum
-
-        old = {sig: signal.signal(sig, handler) for sig in _SIGNALS}
-        try:
-            yield
-        finally:
-            for sig, h in old.items():
-                signal.signal(sig, h)
 
     @contextlib.contextmanager
     def _realtime(self) -> Iterator[None]:
@@ -423,28 +251,15 @@ class GatewayRunner:
             self.realtime_report = rep
             yield
 
-    def _record_setup(self) -> None:
-        cfg = self.config
+    def _setup(self) -> None:
         self._prepare_gc()
-        if self.realtime_report is not None:
-            rep = self.realtime_report
+        rep = self.realtime_report
+        if rep is not None:
             rep.gc_disabled = True
             rep.gc_frozen = gc.get_freeze_count()
             self.summary.realtime = rep.to_dict()
-            if self.announce is not None:
-                self.announce(rep.line())
-        if self.recorder is None:
-            return
-        runner = {k: (list(v) if isinstance(v, tuple) else v)
-                  for k, v in asdict(cfg).items() if k != "device"}
-        self.recorder.add_metadata("runner", runner)
-        self.recorder.add_metadata("clock", {
-            "host_wall_ns_at_t0": time.time_ns() - self.now_ns(),
-            "description": "log_time = host monotonic ns since t0; host_wall_ns_at_t0 + "
-                           "log_time = wall clock; /timing clock_offset_us maps device t_us "
-                           "onto log_time"})
-        if self.realtime_report is not None:
-            self.recorder.add_metadata("realtime", self.realtime_report.to_dict())
+            self._tell(rep.line())
+        self.log.setup(self.config, self.summary.realtime)
 
     def _session(self) -> str:
         cfg = self.config
@@ -503,7 +318,7 @@ class GatewayRunner:
     def _connect(self, first: bool) -> None:
         """HELLO (a fresh session), CAPS, CONFIG, clock pings; the device is CONFIGURED."""
         client = self.client
-        self.link.should_abort = lambda: self._signal is not None
+        self.link.should_abort = lambda: self.signals.signal is not None
         sid = self._new_session_id(first)
         try:
             caps = client.hello(sid)
@@ -514,13 +329,8 @@ class GatewayRunner:
             self._tell(f"device rebooted: {exc}")
         self.summary.caps = asdict(caps)
         self._event(f"handshake: session {sid}, {caps}", kind="handshake", session=sid)
-        if self.recorder is not None and first:
-            self.recorder.add_metadata("firmware_caps", self.summary.caps)
-            dev = {k: (v if not isinstance(v, tuple) else [int(m) for m in v])
-                   for k, v in asdict(self.config.device).items()}
-            self.recorder.add_metadata("device_config", dev)
-            self.recorder.add_attachment("device_config.json", "application/json",
-                                         json.dumps(dev, indent=2).encode(), self.now_ns())
+        if first:
+            self.log.device(self.summary.caps, self.config.device)
         client.configure(self.config.device)
         t = self.now_ns()
         self.core.new_segment(t)
@@ -552,7 +362,7 @@ class GatewayRunner:
         attempts = 0
         last = ""
         while True:
-            if self._signal is not None:
+            if self.signals.signal is not None:
                 raise SessionStopped("stopped while reconnecting")
             attempts += 1
             try:
@@ -583,19 +393,18 @@ class GatewayRunner:
                     f"{self.link.url}: link lost ({why}) and not back after "
                     f"{cfg.reconnect_s:g} s ({attempts} attempts; last: {last})")
             end = time.monotonic() + delay
-            while time.monotonic() < end and self._signal is None:
+            while time.monotonic() < end and self.signals.signal is None:
                 time.sleep(min(0.02, max(0.0, end - time.monotonic())))
             delay = min(delay * 2, longest)
 
     def _drop_link(self) -> None:
-        self.summary.decoder_dropped += self.link.decoder.counters.dropped
         self._dropped_before += self.link.decoder.counters.dropped
-        self._drain_raw(self.now_ns())
+        self.log.drain_raw(self.link, self.now_ns())
         self.link.close()
 
     def _adopt(self, link: SerialLink) -> None:
-        link.rx_log = [] if self.recorder is not None else None
-        link.tx_log = [] if self.recorder is not None else None
+        link.rx_log = [] if self.log.active else None
+        link.tx_log = [] if self.log.active else None
         self.link = link
         self.client.link = link
 
@@ -624,18 +433,20 @@ class GatewayRunner:
         cfg = self.config
         s = self.summary
         core = self.core
-        enc = self._enc
+        log = self.log
+        enc = log.enc
         clock = self.clock
+        signals = self.signals
         end = None if cfg.duration_s is None else self._start + cfg.duration_s
         next_progress = time.monotonic() + 1.0
-        host_us, steps = self._host_us, self._steps
+        host_us, steps, record_us = self._host_us, self._steps, self._record_us
         requests = self._requests
         while True:
             now = time.monotonic()
-            if self._recorder_broke is not None:
-                raise self._recorder_broke
-            if self._signal is not None:
-                return self._signal_text()
+            if log.broke is not None:
+                raise log.broke
+            if signals.signal is not None:
+                return signals.text()
             if end is not None and now >= end:
                 return "duration reached"
             if cfg.max_samples is not None and core.stats.answered >= cfg.max_samples:
@@ -652,8 +463,8 @@ class GatewayRunner:
             rx_ns = self.now_ns()
             states = self._states_of(frames, rx_ns)
             if not states:
-                if frames and self._recording:
-                    self._drain_raw(rx_ns)
+                if frames:
+                    log.drain_raw(link, rx_ns)
                 if core.link_lost(rx_ns):
                     raise _LinkDown(f"no STATE for {cfg.link_loss_s:g} s")
                 continue
@@ -674,32 +485,33 @@ class GatewayRunner:
                 steps.append(step_us)
             for st in states:
                 clock.update(st.t_us, rx_ns // 1000)
-            if self._recording:
-                self._drain_raw(rx_ns)
-                rec = self.recorder
+            if log.active:
+                t_rec = time.perf_counter_ns()
+                log.drain_raw(link, rx_ns)
+                rec = log.recorder
                 assert rec is not None
                 answer = d.answer
-                for st in states:
-                    rec.write("/state", rx_ns, enc.state(st, st is answer, seg), st.t_us * 1000)
-                if answer is not None and seq is not None:
-                    assert d.valves is not None and d.result is not None
-                    pub = answer.t_us * 1000
-                    rec.write("/cmd", tx_ns, enc.cmd(seq, answer.sample_seq, d.valves, seg), pub)
-                    rec.write("/observation", tx_ns, enc.observation(d.result.observation), pub)
-                    off = clock.offset_us(answer.t_us)
-                    drift = clock.drift_ppm
-                    rec.write("/timing", tx_ns, (
-                        f'{{"sample_seq":{answer.sample_seq},"ctrl_seq":{d.ctrl_seq},'
-                        f'"segment":{seg},"rx_us":{rx_ns // 1000},"tx_us":{tx_ns // 1000},'
-                        f'"step_us":{step_us},"skipped":{len(d.skipped)},'
-                        f'"degraded":{"true" if d.degraded else "false"},'
-                        f'"stand":{"true" if d.standing else "false"},'
-                        f'"clock_offset_us":{"null" if off is None else round(off, 1)},'
-                        f'"clock_drift_ppm":{"null" if drift is None else round(drift, 3)}}}'
-                    ).encode())
-                for level, kind, text in d.events:
-                    rec.event(rx_ns, text, level, kind)
-                rec.commit()
+                try:
+                    for st in states:
+                        rec.write("/state", rx_ns, enc.state(st, st is answer, seg),
+                                  st.t_us * 1000)
+                    if answer is not None and seq is not None:
+                        assert d.valves is not None and d.result is not None
+                        pub = answer.t_us * 1000
+                        rec.write("/cmd", tx_ns, enc.cmd(seq, answer.sample_seq, d.valves, seg),
+                                  pub)
+                        rec.write("/observation", tx_ns, enc.observation(d.result.observation),
+                                  pub)
+                        rec.write("/timing", tx_ns, enc.timing(
+                            answer.sample_seq, d.ctrl_seq, seg, rx_ns // 1000, tx_ns // 1000,
+                            step_us, len(d.skipped), d.degraded, d.standing,
+                            clock.offset_us(answer.t_us), clock.drift_ppm))
+                    for level, kind, text in d.events:
+                        rec.event(rx_ns, text, level, kind)
+                    rec.commit()
+                except RecorderWriteError as exc:
+                    log.failed(exc)
+                record_us.append((time.perf_counter_ns() - t_rec) / 1000)
             if d.answer is not None and core.stats.answered % cfg.gc_every == 0:
                 gc.collect(0)  # the young generation only: well under a millisecond
             if d.stop is not None:
@@ -782,15 +594,12 @@ class GatewayRunner:
             pass
         s.safe_stop = "; ".join(done)
         self._record_side_frames()
-        with contextlib.suppress(RecorderWriteError):
-            if s.device_counters:
-                self._rec("/counters", self.now_ns(), s.device_counters)
-            self._event(f"safe stop: {s.safe_stop}", "info" if estop or "DISARM acknowledged"
-                        in done else "warning", "safe_stop")
-            self._drain_raw(self.now_ns())
-            if self._recording:
-                assert self.recorder is not None
-                self.recorder.commit()
+        if s.device_counters:
+            self.log.write("/counters", self.now_ns(), s.device_counters)
+        self._event(f"safe stop: {s.safe_stop}", "info" if estop or "DISARM acknowledged"
+                    in done else "warning", "safe_stop")
+        self.log.drain_raw(link, self.now_ns())
+        self.log.commit()
 
     def _update_stats(self) -> None:
         s = self.summary
@@ -798,32 +607,27 @@ class GatewayRunner:
         s.samples = st.samples + self._side_samples
         s.answered, s.skipped, s.lost, s.late = st.answered, st.skipped, st.lost, st.late
         s.degraded, s.standing = st.degraded, st.standing
-        s.latency_us_p50 = _percentile(st.latencies_us, 50)
-        s.latency_us_p99 = _percentile(st.latencies_us, 99)
-        s.host_us_p50 = _percentile(self._host_us, 50)
-        s.host_us_p99 = _percentile(self._host_us, 99)
+        s.latency_us_p50 = percentile(st.latencies_us, 50)
+        s.latency_us_p99 = percentile(st.latencies_us, 99)
+        s.host_us_p50 = percentile(self._host_us, 50)
+        s.host_us_p99 = percentile(self._host_us, 99)
+        s.step_us_p50 = percentile(self._steps, 50)
+        s.step_us_p99 = percentile(self._steps, 99)
+        s.record_us_p50 = percentile(self._record_us, 50)
+        s.record_us_p99 = percentile(self._record_us, 99)
 
     def _finish(self) -> None:
         s = self.summary
         s.wall_s = time.monotonic() - self._start
         s.decoder_dropped = self._dropped_before + self.link.decoder.counters.dropped
+        s.recorder_failure = self.log.failure
         self._update_stats()
 
     def close_log(self, log: str | None = None) -> str | None:
-        """Write the summary and the index and close the recorder; returns what failed.
-
-        The summary is stamped with the log time of the session's end.
-        """
-        rec = self.recorder
-        if rec is None:
+        """Write the summary (stamped with the session's end) and the index, close the
+        recorder; returns what failed, if anything."""
+        if self.recorder is None:
             return None
         self.summary.log = log
-        try:
-            rec.close(self.summary.to_dict(), self.now_ns())
-        except RecorderWriteError as exc:
-            if self.summary.recorder_failure is None:
-                self.summary.recorder_failure = (f"{exc}; {exc.recorded}" if exc.recorded
-                                                 else str(exc))
-        except OSError as exc:
-            self.summary.recorder_failure = f"closing the session log failed: {exc}"
+        self.summary.recorder_failure = self.log.close(self.summary.to_dict(), self.now_ns())
         return self.summary.recorder_failure

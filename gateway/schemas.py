@@ -66,6 +66,7 @@ SUMMARY_PROPERTIES: dict[str, Any] = {
     "latency_us_p50": _nullable(_NUM), "latency_us_p99": _nullable(_NUM),
     "step_us_p50": _nullable(_NUM), "step_us_p99": _nullable(_NUM),
     "host_us_p50": _nullable(_NUM), "host_us_p99": _nullable(_NUM),
+    "record_us_p50": _nullable(_NUM), "record_us_p99": _nullable(_NUM),
     "device_counters": {"type": "object", "additionalProperties": _INT},
     "decoder_dropped": _INT,
     "caps": {"type": "object"},
@@ -246,6 +247,18 @@ class JsonEncoder:
     def cmd(self, seq: int, answers: int, valves: tuple[Valve, ...], segment: int) -> bytes:
         return (f'{{"seq":{seq},"answers":{answers},"valves":{self.valves(valves)},'
                 f'"segment":{segment}}}').encode()
+
+    def timing(self, sample_seq: int, ctrl_seq: int | None, segment: int, rx_us: int,
+               tx_us: int, step_us: int, skipped: int, degraded: bool, stand: bool,
+               offset_us: float | None, drift_ppm: float | None) -> bytes:
+        off = "null" if offset_us is None else repr(round(offset_us, 1))
+        drift = "null" if drift_ppm is None else repr(round(drift_ppm, 3))
+        ctrl = "null" if ctrl_seq is None else ctrl_seq
+        return (f'{{"sample_seq":{sample_seq},"ctrl_seq":{ctrl},'
+                f'"segment":{segment},"rx_us":{rx_us},"tx_us":{tx_us},"step_us":{step_us},'
+                f'"skipped":{skipped},"degraded":{"true" if degraded else "false"},'
+                f'"stand":{"true" if stand else "false"},"clock_offset_us":{off},'
+                f'"clock_drift_ppm":{drift}}}').encode()
 
     def _leg(self, leg: Any) -> str:
         hit = self._legs.get(id(leg))
