@@ -317,3 +317,33 @@ def test_the_device_clock_offset_and_drift_are_on_timing(bench: Bench, tmp_path:
     assert late["clock_offset_us"] is not None and late["clock_drift_ppm"] is not None
     # the virtual device's clock is the host's monotonic clock: no drift to speak of
     assert abs(late["clock_drift_ppm"]) < 200
+
+
+class BuggyRecorder(SessionRecorder):
+    """A recorder with a bug (not an I/O error): it raises a TypeError at its 200th write."""
+
+    def __init__(self, path: Path) -> None:
+        super().__init__(path)
+        self.n = 0
+
+    def write(self, *args: object, **kw: object) -> None:  # type: ignore[override]
+        self.n += 1
+        if self.n == 200:
+            raise TypeError("a bug in the recorder")
+        super().write(*args, **kw)  # type: ignore[arg-type]
+
+
+def test_an_exception_in_the_recorder_e_stops_the_device_and_keeps_the_log_readable(
+    bench: Bench, tmp_path: Path,
+) -> None:
+    log = tmp_path / "buggy.mcap"
+    rec = BuggyRecorder(log)
+    with SerialLink.open(bench.url) as link:
+        runner = GatewayRunner(link, Controller(load_robot()), rec, RunnerConfig(duration_s=5))
+        summary = runner.run()
+        runner.close_log(str(log))
+    assert (summary.outcome, summary.exit_code) == ("internal_error", 4)
+    assert "TypeError: a bug in the recorder" in summary.stop_reason
+    assert summary.safe_stop == "ESTOP acknowledged"
+    assert bench.device.core.flag_estop and bench.device.core.latched
+    assert load_session(log).topic("/summary"), "the file was still finished"
