@@ -25,7 +25,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for ep in sorted(entry_points(group="fourphase.commands"), key=lambda e: e.name):
-        register: Register = ep.load()
+        try:
+            register: Register = ep.load()
+        except ImportError as exc:  # one broken plugin must not take the others with it
+            print(f"fourphase: the {ep.name!r} command is unavailable: {exc}", file=sys.stderr)
+            continue
         register(sub)
     return parser
 

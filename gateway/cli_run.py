@@ -17,6 +17,7 @@ signal N (130 SIGINT, 143 SIGTERM, 129 SIGHUP), always after the safe stop.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import os
 import sys
@@ -132,8 +133,11 @@ def register(sub: Any) -> None:
                        description=__doc__,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     add_session_options(p)
-    p.add_argument("--duration", type=_positive_float, default=10.0,
-                   help="seconds to run (default 10)")
+    p.add_argument("--duration", type=_positive_float, default=None,
+                   help="seconds to run (default 10; with the console on a real robot: until "
+                        "you quit)")
+    p.add_argument("--no-console", action="store_true",
+                   help="no operator console even in a terminal (print progress lines)")
     p.add_argument("--log", default="auto",
                    help="MCAP session file (default sessions/session-<time>.mcap; 'none' = off)")
     p.add_argument("--wci", type=_int_in(1, 10_000), default=None,
@@ -226,6 +230,13 @@ def run(args: argparse.Namespace) -> int:
             realtime=not args.no_rt, rt_priority=args.rt_priority, rt_cpu=args.cpu)
     except (UsageError, GatewayError, ValueError, OSError) as exc:
         return refuse(str(exc))
+    console_mode = (not args.no_console and sys.stdin.isatty() and sys.stdout.isatty())
+    duration = args.duration
+    if duration is None and not (console_mode and not builtin):
+        duration = 10.0
+    config = dataclasses.replace(
+        config, duration_s=duration, operator=console_mode,
+        arm_at_start=builtin or not console_mode, walk_at_start=builtin or not console_mode)
     print("device: no robot attached; using the built-in simulated robot" if builtin and
           args.port == "auto" else f"device: {url}", flush=True)
     try:
@@ -240,21 +251,36 @@ def run(args: argparse.Namespace) -> int:
             recorder = BackgroundRecorder(log_path, metadata={
                 "robot": {"name": robot.name, "description": _robot_text(args.robot)},
                 "run": {"url": url, "wci_ms": args.wci, "learn": args.learn, "seed": args.seed,
-                        "duration_s": args.duration}})
+                        "duration_s": duration, "program": "walk", "console": console_mode}})
             recorder.add_attachment("robot.toml", "application/toml",
                                     _robot_text(args.robot).encode())
     except GatewayError as exc:
         link.close()
         return refuse(str(exc))
+    console = None
+    if console_mode:
+        from gateway.console_process import ConsoleProcess
+
+        try:
+            console = ConsoleProcess("run")
+        except GatewayError as exc:
+            link.close()
+            return refuse(str(exc))
     runner = GatewayRunner(link, controller, recorder, config,
-                           progress=None if args.quiet else _progress,
-                           announce=lambda line: print(f"  {line}", flush=True))
-    print(f"running {args.duration:g} s on {url} at {robot.tick_hz} Hz"
-          + (f", logging to {log_path}" if log_path else ""), flush=True)
+                           progress=None if args.quiet or console else _progress,
+                           announce=(console.announce if console else
+                                     lambda line: print(f"  {line}", flush=True)),
+                           operator=console.endpoint if console else None)
+    if console is None:
+        print(("running until you quit" if duration is None else f"running {duration:g} s")
+              + f" on {url} at {robot.tick_hz} Hz"
+              + (f", logging to {log_path}" if log_path else ""), flush=True)
     summary = runner.run()
     plant_note = _simulated_robot_note(runner.link, summary)
     runner.link.close()
     failure = runner.close_log(str(log_path) if log_path else None)
+    if console is not None:
+        console.finish(summary.to_dict())
     if log_path is not None and summary.samples == 0 and failure is None and not summary.caps:
         log_path.unlink(missing_ok=True)  # nothing was ever connected: nothing to keep
         summary.log = None

@@ -19,7 +19,7 @@ __all__ = ["EXIT_CODES", "OPERATOR_REQUESTS", "Recorder", "RunSummary", "RunnerC
 #: outcome -> process exit code (a signal N gives 128 + N)
 EXIT_CODES = {"completed": 0, "fault": 1, "recorder_failed": 3, "internal_error": 4,
               "estop": 5}
-OPERATOR_REQUESTS = ("arm", "rearm", "walk", "stand", "quit", "estop")
+OPERATOR_REQUESTS = ("arm", "rearm", "walk", "stand", "learn", "quit", "estop", "go", "skip")
 
 
 class Recorder(Protocol):
@@ -125,6 +125,7 @@ class RunSummary:
     safe_stop: str = ""  #: what the safe stop did
     last_observation: dict[str, Any] | None = None
     realtime: dict[str, Any] | None = None
+    estop_latency_us: float | None = None  #: the operator's e-stop key to the ESTOP written
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)

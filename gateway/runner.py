@@ -36,7 +36,7 @@ from dataclasses import asdict
 from typing import Any
 
 from firmware_proto import Frame
-from firmware_proto.messages import Cmd, Error, Estop, State
+from firmware_proto.messages import Cmd, Counters, Error, Estop, GetCounters, State
 from gateway.client import DeviceClient
 from gateway.clock import ClockFit
 from gateway.exceptions import (
@@ -53,6 +53,7 @@ from gateway.exceptions import (
 )
 from gateway.link import SerialLink
 from gateway.loop_core import LoopCore, Stepper, StepResultLike
+from gateway.operator import OperatorEndpoint
 from gateway.realtime import RealtimeReport, realtime_setup
 from gateway.run_config import (
     EXIT_CODES,
@@ -114,6 +115,7 @@ class GatewayRunner:
         reopen: Callable[[], SerialLink] | None = None,
         progress: Callable[[RunSummary], None] | None = None,
         announce: Callable[[str], None] | None = None,
+        operator: OperatorEndpoint | None = None,
     ) -> None:
         self.link = link
         self.controller = controller
@@ -125,6 +127,7 @@ class GatewayRunner:
         self.summary = RunSummary(url=link.url)
         self.progress = progress
         self.announce = announce
+        self.operator = operator  #: the operator's console, when one is attached
         self.error: BaseException | None = None  #: the exception behind an internal error
         self.realtime_report: RealtimeReport | None = None
         self.clock = ClockFit()
@@ -145,6 +148,13 @@ class GatewayRunner:
         self._gc_prepared = False
         self._dropped_before = 0
         self._side_samples = 0
+        self._last_state: State | None = None
+        self._last_obs: Any = None
+        self._held: str | None = None  #: why the device is held SAFE, while it is
+        self._link_state = "connecting"
+        self._status_next = 0.0
+        self._rate_mark = (time.monotonic(), 0)
+        self._counters_next = 0.0
 
     # ------------------------------------------------------------------ public
     def now_ns(self) -> int:
@@ -285,6 +295,7 @@ class GatewayRunner:
                                     "re-arming needs the operator (the console), or --rearm "
                                     "auto for an unattended simulated robot") from None
                     else:
+                        self._held = "reconnected after a link loss"
                         self._tell("link back: the device is held SAFE until you re-arm it")
         finally:
             sys.setswitchinterval(interval)
@@ -344,6 +355,7 @@ class GatewayRunner:
                             rtt_us=sample.rtt_us, offset_us=sample.offset_us)
         self._record_side_frames()
         self.summary.segments = self.core.segment + 1
+        self._link_state = "up"
 
     def _arm(self, text: str) -> None:
         self.client.arm()
@@ -356,6 +368,9 @@ class GatewayRunner:
         cfg = self.config
         lost_at = time.monotonic()
         self._event(f"link lost: {why}", "error", "link_lost")
+        self._link_state = "reconnecting"
+        if self.operator is not None:
+            self.operator.send(self._status(time.monotonic()))
         self._tell(f"link lost ({why}); reconnecting for up to {cfg.reconnect_s:g} s")
         self._drop_link()
         delay, longest = cfg.reconnect_backoff_s
@@ -395,6 +410,10 @@ class GatewayRunner:
             end = time.monotonic() + delay
             while time.monotonic() < end and self.signals.signal is None:
                 time.sleep(min(0.02, max(0.0, end - time.monotonic())))
+                if self.operator is not None:
+                    stop = self._console(time.monotonic())
+                    if stop is not None:
+                        raise _Held(f"{stop} while reconnecting")
             delay = min(delay * 2, longest)
 
     def _drop_link(self) -> None:
@@ -417,17 +436,113 @@ class GatewayRunner:
             except queue.Empty:
                 return None
             self._event(f"operator: {name}", kind="operator", request=name)
-            if name == "quit":
-                return "quit by the operator"
-            if name == "estop":
-                self._estop_requested = True
-                return "e-stop by the operator"
-            if name in ("arm", "rearm"):
-                self._arm(f"{name}ed by the operator")
-            elif name == "walk":
-                self.core.standing = False
-            elif name == "stand":
-                self.core.standing = True
+            why = self._act(name, {})
+            if why is not None:
+                return why
+
+    def _act(self, name: str, data: dict[str, Any]) -> str | None:
+        """Carry out one operator action; a stop reason if it ends the session."""
+        ctrl: Any = self.controller
+        if name == "quit":
+            return "quit by the operator"
+        if name == "estop":
+            self._estop_requested = True
+            return "e-stop by the operator"
+        if name in ("arm", "rearm"):
+            self._arm(f"{name}ed by the operator")
+            self._held = None
+        elif name == "walk":
+            self.core.standing = False
+        elif name == "stand":
+            self.core.standing = True
+        elif name == "learn" and hasattr(ctrl, "learning"):
+            ctrl.learning = not ctrl.learning
+            self._event(f"learning {'on' if ctrl.learning else 'off'}", kind="learning",
+                        learning=bool(ctrl.learning))
+        elif name == "jog" and hasattr(ctrl, "jog") and self.core.armed_seen:
+            # (a key held before ARM is not remembered: it must not drive after it)
+            ctrl.jog(int(data.get("channel", -1)), str(data.get("mode", "")),
+                     int(data.get("duty", 0)))
+        elif name == "release" and hasattr(ctrl, "release"):
+            ctrl.release()
+        elif name in ("go", "skip") and hasattr(ctrl, "operator"):
+            ctrl.operator(name)
+        return None
+
+    def _console(self, now: float) -> str | None:
+        """Poll the operator's console: its keys, and a status snapshot ~10 times a second."""
+        op = self.operator
+        assert op is not None
+        for msg in op.poll():
+            if msg.get("type") != "key":
+                continue
+            action = str(msg.get("action", "none"))
+            key = str(msg.get("key", ""))
+            if action == "estop":
+                self.estop()  # on the wire first, then everything else
+                t_key = msg.get("t_ns")
+                if isinstance(t_key, int):
+                    self.summary.estop_latency_us = (time.monotonic_ns() - t_key) / 1000
+            extra = {k: v for k, v in msg.items() if k in ("channel", "mode", "duty")}
+            self._event(f"key {key!r}: {action}", kind="key", key=key, action=action, **extra)
+            why = self._act(action, msg)
+            if why is not None:
+                return why
+        if op.gone:
+            raise _Held("the operator's console went away: stopped safely")
+        if now >= self._status_next:
+            self._status_next = now + 0.1
+            op.send(self._status(now))
+        return None
+
+    def _status(self, now: float) -> dict[str, Any]:
+        """What the console shows: the device, the link, the loop, the controller."""
+        s = self.summary
+        st = self.core.stats
+        last = self._last_state
+        ctrl: Any = self.controller
+        obs = self._last_obs
+        status: dict[str, Any] = {
+            "type": "status", "t": round(now - self._start, 2), "url": self.link.url,
+            "link": self._link_state, "held": self._held, "segments": self.core.segment + 1,
+            "reconnects": s.reconnects, "samples": st.samples, "answered": st.answered,
+            "skipped": st.skipped, "late": st.late, "lost": st.lost, "degraded": st.degraded,
+            "walking": not self.core.standing, "degrading": self.core.degraded,
+            "rate_hz": self._rate_hz(now),
+            "host_us_p99": percentile(self._host_us[-1000:], 99),
+            "latency_us_p99": percentile(st.latencies_us[-1000:], 99),
+            "link_counters": {"bytes_tx": self.link.bytes_tx,
+                              "frames": self.link.decoder.counters.frames,
+                              "dropped": self.link.decoder.counters.dropped,
+                              "crc_errors": self.link.decoder.counters.crc_errors,
+                              "foreign": s.foreign_frames},
+            "device_counters": s.device_counters,
+        }
+        if last is not None:
+            status.update(device=last.state.name, flags=int(last.flags), adc=list(last.adc),
+                          di=last.di, t_us=last.t_us, applied=[[int(v.mode), v.duty]
+                                                               for v in last.applied])
+        if obs is not None and hasattr(obs, "legs") and hasattr(obs, "pss"):
+            status.update(legs=[{"leg": leg.leg, "behaviour": leg.behaviour,
+                                 "phase": leg.phase, "code": leg.code} for leg in obs.legs],
+                          pss=obs.pss, wci_ms=obs.wci_ms)
+        if hasattr(ctrl, "learning"):
+            status["learning"] = bool(ctrl.learning)
+            learner = getattr(ctrl, "learner", None)
+            if learner is not None and ctrl.learning:
+                status["q"] = learner.q.round(4).tolist()
+                status["actions_ms"] = list(learner.actions_ms)
+                status["learner_steps"] = learner.steps
+        program_status = getattr(ctrl, "status", None)
+        if callable(program_status):
+            status["program"] = program_status()
+        return status
+
+    def _rate_hz(self, now: float) -> float:
+        n = self.core.stats.samples
+        prev_t, prev_n = self._rate_mark
+        self._rate_mark = (now, n)
+        return round((n - prev_n) / (now - prev_t), 1) if now > prev_t else 0.0
 
     def _loop(self) -> str:
         cfg = self.config
@@ -441,6 +556,7 @@ class GatewayRunner:
         next_progress = time.monotonic() + 1.0
         host_us, steps, record_us = self._host_us, self._steps, self._record_us
         requests = self._requests
+        finished = getattr(self.controller, "finished", None)  # programs that end by themselves
         while True:
             now = time.monotonic()
             if log.broke is not None:
@@ -451,10 +567,20 @@ class GatewayRunner:
                 return "duration reached"
             if cfg.max_samples is not None and core.stats.answered >= cfg.max_samples:
                 return "sample count reached"
+            if finished is not None and getattr(self.controller, "finished", False):
+                return "the program finished"
             if not requests.empty():
                 why = self._requests_pending()
                 if why is not None:
                     return why
+            if self.operator is not None:
+                why = self._console(now)
+                if why is not None:
+                    return why
+                if now >= self._counters_next:  # answered in the stream, never waited for
+                    self._counters_next = now + 2.0
+                    with contextlib.suppress(LinkError):
+                        self.link.send(GetCounters())
             link = self.link
             try:
                 frames = link.receive(0.02)
@@ -468,6 +594,7 @@ class GatewayRunner:
                 if core.link_lost(rx_ns):
                     raise _LinkDown(f"no STATE for {cfg.link_loss_s:g} s")
                 continue
+            self._last_state = states[-1]
             t_step = time.perf_counter_ns()
             d = core.on_states(states, rx_ns)
             step_us = (time.perf_counter_ns() - t_step) // 1000
@@ -500,8 +627,9 @@ class GatewayRunner:
                         pub = answer.t_us * 1000
                         rec.write("/cmd", tx_ns, enc.cmd(seq, answer.sample_seq, d.valves, seg),
                                   pub)
-                        rec.write("/observation", tx_ns, enc.observation(d.result.observation),
-                                  pub)
+                        obs = d.result.observation
+                        if obs is not None:
+                            rec.write("/observation", tx_ns, enc.observation(obs), pub)
                         rec.write("/timing", tx_ns, enc.timing(
                             answer.sample_seq, d.ctrl_seq, seg, rx_ns // 1000, tx_ns // 1000,
                             step_us, len(d.skipped), d.degraded, d.standing,
@@ -514,6 +642,8 @@ class GatewayRunner:
                 record_us.append((time.perf_counter_ns() - t_rec) / 1000)
             if d.answer is not None and core.stats.answered % cfg.gc_every == 0:
                 gc.collect(0)  # the young generation only: well under a millisecond
+            if d.result is not None:
+                self._last_obs = d.result.observation
             if d.stop is not None:
                 self._device_not_armed(d.stop)
             if now >= next_progress:
@@ -545,6 +675,8 @@ class GatewayRunner:
                 continue
             if isinstance(m, State):
                 states.append(m)
+            elif isinstance(m, Counters):
+                self.summary.device_counters = asdict(m)
             elif isinstance(m, Error):
                 self._event(f"device error {m.code}: {m.text}", "warning", "device_error")
         if states:
@@ -559,6 +691,7 @@ class GatewayRunner:
             return
         if cfg.operator:
             self.core.hold()
+            self._held = why
             self._tell(f"{why}: the device is held SAFE until you re-arm it")
             return
         raise _Held(why)

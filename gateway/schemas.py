@@ -75,6 +75,7 @@ SUMMARY_PROPERTIES: dict[str, Any] = {
     "safe_stop": _STR,
     "last_observation": _nullable({"type": "object"}),
     "realtime": _nullable({"type": "object"}),
+    "estop_latency_us": _nullable(_NUM),
 }
 
 SCHEMAS: dict[str, dict[str, Any]] = {

@@ -29,8 +29,9 @@ def register(sub: Any) -> None:
                        description=__doc__)
     dsub = p.add_subparsers(dest="device_command", metavar="ACTION", required=True)
     s = dsub.add_parser("serve", help="serve the virtual device on a new pty pair")
-    s.add_argument("--plant", choices=("robot", "held"), default="robot",
-                   help="what stands behind it: the kinematic robot model, or held inputs")
+    s.add_argument("--plant", choices=("robot", "stand", "held"), default="robot",
+                   help="what stands behind it: the kinematic robot model, the robot lifted "
+                        "on a bench stand (free cylinders), or held inputs")
     s.add_argument("--terrain", default="flat", help="terrain for the robot model")
     s.add_argument("--seed", type=int, default=1)
     s.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
@@ -47,6 +48,10 @@ def serve(args: argparse.Namespace) -> int:
     plant: Plant
     if args.plant == "held":
         plant = HeldPlant()
+    elif args.plant == "stand":
+        from hil.stand import StandPlant
+
+        plant = StandPlant(seed=args.seed)
     else:
         from hil.model.robot import RobotModel
 

@@ -3,6 +3,8 @@
 - ``hilsim://NAME`` connects to the :class:`~hil.virtual_device.VirtualDevice` that
   :func:`register_device` registered under NAME in this process (tests register one with
   a plant they control).
+- ``hilsim://stand?seed=N``: the robot lifted on a bench stand (:mod:`hil.stand`: free
+  cylinders, for ``fourphase io`` and ``fourphase calibrate``).
 - Otherwise a new virtual device is started with the kinematic robot model behind it,
   configured by the query: ``hilsim://robot?terrain=flat&seed=1`` (``terrain`` as for
   ``fourphase sim --terrain``; ``seed`` an integer).  ``hilsim://held`` puts a
@@ -39,12 +41,16 @@ def unregister_device(name: str) -> None:
         _registry.pop(name, None)
 
 
-def _robot_plant(query: dict[str, list[str]]) -> Plant:
-    terrain = query.get("terrain", ["flat"])[0]
+def _seed(query: dict[str, list[str]]) -> int:
     try:
-        seed = int(query.get("seed", ["1"])[0])
+        return int(query.get("seed", ["1"])[0])
     except ValueError:
         raise HilUrlError(f"hilsim: seed must be an integer, got {query['seed'][0]!r}") from None
+
+
+def _robot_plant(query: dict[str, list[str]]) -> Plant:
+    terrain = query.get("terrain", ["flat"])[0]
+    seed = _seed(query)
     from hil.exceptions import HilError
     from hil.model.robot import RobotModel  # the kinematic stub
 
@@ -70,11 +76,15 @@ def device_for_url(url: str) -> tuple[VirtualDevice, bool]:
             return _registry[name], False
     if name == "held":
         return VirtualDevice(HeldPlant()), True
+    if name == "stand":
+        from hil.stand import StandPlant
+
+        return VirtualDevice(StandPlant(seed=_seed(query))), True
     if name in ("", "robot"):
         return VirtualDevice(_robot_plant(query)), True
     raise HilUrlError(
         f"hilsim://{name}: no virtual device registered under that name "
-        "(use hilsim://robot?terrain=flat&seed=1 or hilsim://held)"
+        "(use hilsim://robot?terrain=flat&seed=1, hilsim://stand or hilsim://held)"
     )
 
 

@@ -1,0 +1,132 @@
+"""``fourphase run`` and ``fourphase io`` in a real terminal (a pty): the console process."""
+
+from __future__ import annotations
+
+import fcntl
+import os
+import re
+import select
+import signal
+import struct
+import subprocess
+import sys
+import termios
+import time
+from pathlib import Path
+
+import pytest
+
+from firmware_proto.messages import DeviceState
+from hil.stand import StandPlant
+from hil.virtual_device import VirtualDevice
+
+from ..realtime import realtime
+
+pytestmark = pytest.mark.hil
+
+ANSI = re.compile(r"\x1b\[[0-9;?<>=]*[a-zA-Z~]|\x1b[()][0-9A-B]|\x1b[>=]")
+
+
+class Terminal:
+    """A pty the test types into and reads the screen text from."""
+
+    def __init__(self, argv: list[str], cwd: Path) -> None:
+        self.master, slave = os.openpty()
+        fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 45, 130, 0, 0))
+        env = dict(os.environ, TERM="xterm-256color", COLUMNS="130", LINES="45")
+        self.proc = subprocess.Popen(argv, stdin=slave, stdout=slave, stderr=slave, env=env,
+                                     cwd=cwd, start_new_session=True)
+        os.close(slave)
+        self.out = bytearray()
+
+    def pump(self, seconds: float) -> None:
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            ready, _, _ = select.select([self.master], [], [], 0.05)
+            if ready:
+                try:
+                    self.out += os.read(self.master, 65536)
+                except OSError:
+                    return
+
+    def wait_for(self, text: str, timeout: float = 15.0) -> None:
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            self.pump(0.1)
+            if text in self.text:
+                return
+        raise AssertionError(f"{text!r} never appeared on the terminal:\n{self.text[-2000:]}")
+
+    def type(self, keys: bytes) -> None:
+        os.write(self.master, keys)
+
+    @property
+    def text(self) -> str:
+        return ANSI.sub("", self.out.decode(errors="replace"))
+
+    def finish(self, timeout: float = 20.0) -> int:
+        end = time.monotonic() + timeout
+        while self.proc.poll() is None and time.monotonic() < end:
+            self.pump(0.1)
+        self.pump(0.3)
+        code = self.proc.wait(1)
+        os.close(self.master)
+        return code
+
+
+FOURPHASE = [sys.executable, "-m", "gateway.cli"]
+
+
+@realtime
+def test_run_in_a_terminal_is_the_operator_console_and_space_is_the_e_stop(
+    tmp_path: Path,
+) -> None:
+    term = Terminal([*FOURPHASE, "run", "--no-rt", "--duration", "60", "--log", "s.mcap"],
+                    tmp_path)
+    term.wait_for("WALKING")  # the built-in simulated robot arms and walks at once
+    term.type(b"s")
+    term.wait_for("STANDING")
+    term.type(b"w")
+    term.pump(0.5)
+    term.type(b" ")
+    code = term.finish()
+    assert code == 5, term.text[-3000:]
+    assert "stopped by the operator's e-stop (exit code 5)" in term.text
+    assert "safe stop: ESTOP acknowledged" in term.text
+    from replay.reader import load_session
+
+    keys = [e["data"]["action"] for _, e in load_session(tmp_path / "s.mcap").topic("/events")
+            if e.get("kind") == "key"]
+    assert keys == ["stand", "walk", "estop"], "every key press is an event"
+
+
+@realtime
+def test_io_in_a_terminal_returns_a_held_valve_to_safe_when_the_terminal_hangs_up(
+    tmp_path: Path,
+) -> None:
+    dev = VirtualDevice(StandPlant())
+    path = dev.serve_pty()
+    try:
+        term = Terminal([*FOURPHASE, "io", "--port", path], tmp_path)
+        term.wait_for("CONFIGURED")
+        term.type(b"a")
+        term.wait_for("ARMED")
+        term.type(b"e")  # channel 0, EXTEND, held ...
+        deadline = time.monotonic() + 5
+        while not dev.plant.drive[0] and time.monotonic() < deadline:
+            term.type(b"e")  # ... the terminal's auto-repeat
+            term.pump(0.04)
+        assert dev.plant.drive[0] > 0, "the held key drives the channel"
+        os.killpg(term.proc.pid, signal.SIGHUP)  # the terminal window is closed
+        code = term.finish()
+        assert code == 128 + signal.SIGHUP
+        assert not any(dev.plant.drive)
+        assert dev.core.state == DeviceState.CONFIGURED
+    finally:
+        dev.close()
+
+
+def test_io_without_a_terminal_is_refused(tmp_path: Path) -> None:
+    proc = subprocess.run([*FOURPHASE, "io", "--port", "hilsim://stand"], capture_output=True,
+                          text=True, timeout=30, check=False, stdin=subprocess.DEVNULL)
+    assert proc.returncode == 2 and "needs a terminal" in proc.stderr
