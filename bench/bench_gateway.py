@@ -30,7 +30,6 @@ import dataclasses
 import os
 import resource
 import signal
-import statistics
 import subprocess
 import sys
 import tempfile
@@ -45,15 +44,14 @@ from gateway.link import SerialLink
 from gateway.record_worker import BackgroundRecorder
 from gateway.robot import load_robot
 from gateway.runner import GatewayRunner, RunnerConfig
+from gateway.stats import Histogram
 
 FOURPHASE = [sys.executable, "-m", "gateway.cli"]
 
 
-def pct(values: list[float], q: float) -> float:
-    if not values:
-        return float("nan")
-    s = sorted(values)
-    return s[min(len(s) - 1, max(0, round(q / 100 * (len(s) - 1))))]
+def pct(values: Histogram, q: float) -> float:
+    v = values.percentile(q)
+    return float("nan") if v is None else v
 
 
 class Device:
@@ -108,16 +106,16 @@ def one_run(device: Device, rate: int, seconds: float, record: bool,
     link.close()
     runner.close_log(str(log) if record else None)
     child_cpu1 = resource.getrusage(resource.RUSAGE_CHILDREN)
-    host = runner._host_us
-    rec_us = runner._record_us
+    host = runner.host_us
+    rec_us = runner.record_us
     row: dict[str, object] = {
         "rate": rate, "record": record, "outcome": summary.outcome,
         "samples": summary.samples, "answered": summary.answered, "skipped": summary.skipped,
         "late": summary.late, "lost": summary.lost,
         "p50": pct(host, 50), "p99": pct(host, 99), "p999": pct(host, 99.9),
-        "max": max(host) if host else float("nan"),
+        "max": host.max if host.count else float("nan"),
         "rec_p50": pct(rec_us, 50), "rec_p99": pct(rec_us, 99),
-        "rec_share": (statistics.fmean(rec_us) * rate / 1e6) if rec_us else 0.0,
+        "rec_share": ((rec_us.mean or 0.0) * rate / 1e6) if rec_us.count else 0.0,
         "child_cpu": ((child_cpu1.ru_utime + child_cpu1.ru_stime)
                       - (child_cpu0.ru_utime + child_cpu0.ru_stime)) / summary.wall_s,
         "realtime": runner.realtime_report.line() if runner.realtime_report else "",

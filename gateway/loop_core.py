@@ -33,6 +33,7 @@ from dataclasses import dataclass, field, replace
 from typing import Any, Protocol
 
 from firmware_proto.messages import LOCKED, DeviceState, State, StateFlags, Valve
+from gateway.stats import Histogram
 
 __all__ = ["Decision", "LoopCore", "LoopPolicy", "LoopStats", "StepResultLike", "Stepper"]
 
@@ -85,7 +86,7 @@ class LoopStats:
     late: int = 0  #: samples the device flagged LATE
     degraded: int = 0  #: answered samples commanded LOCK by the miss budget
     standing: int = 0  #: answered samples commanded LOCK by the operator's Stop
-    latencies_us: list[int] = field(default_factory=list)  #: device-measured STATE -> CMD
+    latencies_us: Histogram = field(default_factory=Histogram)  #: device-measured STATE -> CMD
 
 
 @dataclass(frozen=True, slots=True)
@@ -217,7 +218,7 @@ class LoopCore:
                 s.late += 1
             t = self._pending.pop(st.cmd_seq, None)
             if t is not None:
-                s.latencies_us.append(st.cmd_t_us - t)
+                s.latencies_us.add(st.cmd_t_us - t)
             if st.state in _ANSWERABLE:
                 self._armed_seen = True
                 live.append(st)

@@ -65,6 +65,7 @@ from gateway.run_config import (
 )
 from gateway.session_log import SessionLog
 from gateway.signals import StopSignals
+from gateway.stats import Histogram
 
 __all__ = ["EXIT_CODES", "GatewayRunner", "RunSummary", "RunnerConfig", "StepResultLike",
            "Stepper"]  # the config and summary types live in gateway.run_config
@@ -141,9 +142,9 @@ class GatewayRunner:
         self._side_frames: list[Frame] = []
         self._foreign_run = 0
         self._session_ids: list[int] = []
-        self._host_us: list[float] = []
-        self._steps: list[float] = []
-        self._record_us: list[float] = []  #: the loop's time spent recording, per batch
+        self.host_us = Histogram()  #: host receive -> send, per answered sample
+        self.steps_us = Histogram()  #: the loop core's decision (the controller's step in it)
+        self.record_us = Histogram()  #: the loop's time spent recording, per batch
         self._estop_requested = False
         self._gc_prepared = False
         self._dropped_before = 0
@@ -509,8 +510,8 @@ class GatewayRunner:
             "skipped": st.skipped, "late": st.late, "lost": st.lost, "degraded": st.degraded,
             "walking": not self.core.standing, "degrading": self.core.degraded,
             "rate_hz": self._rate_hz(now),
-            "host_us_p99": percentile(self._host_us[-1000:], 99),
-            "latency_us_p99": percentile(st.latencies_us[-1000:], 99),
+            "host_us_p99": percentile(self.host_us.recent[-1000:], 99),
+            "latency_us_p99": percentile(st.latencies_us.recent[-1000:], 99),
             "link_counters": {"bytes_tx": self.link.bytes_tx,
                               "frames": self.link.decoder.counters.frames,
                               "dropped": self.link.decoder.counters.dropped,
@@ -554,7 +555,7 @@ class GatewayRunner:
         signals = self.signals
         end = None if cfg.duration_s is None else self._start + cfg.duration_s
         next_progress = time.monotonic() + 1.0
-        host_us, steps, record_us = self._host_us, self._steps, self._record_us
+        host_us, steps, record_us = self.host_us, self.steps_us, self.record_us
         requests = self._requests
         finished = getattr(self.controller, "finished", None)  # programs that end by themselves
         while True:
@@ -608,8 +609,8 @@ class GatewayRunner:
                     raise _LinkDown(str(exc)) from None
                 tx_ns = self.now_ns()
                 core.sent(seq, d.answer)
-                host_us.append((tx_ns - rx_ns) / 1000)
-                steps.append(step_us)
+                host_us.add((tx_ns - rx_ns) / 1000)
+                steps.add(step_us)
             for st in states:
                 clock.update(st.t_us, rx_ns // 1000)
             if log.active:
@@ -639,7 +640,7 @@ class GatewayRunner:
                     rec.commit()
                 except RecorderWriteError as exc:
                     log.failed(exc)
-                record_us.append((time.perf_counter_ns() - t_rec) / 1000)
+                record_us.add((time.perf_counter_ns() - t_rec) / 1000)
             if d.answer is not None and core.stats.answered % cfg.gc_every == 0:
                 gc.collect(0)  # the young generation only: well under a millisecond
             if d.result is not None:
@@ -740,14 +741,14 @@ class GatewayRunner:
         s.samples = st.samples + self._side_samples
         s.answered, s.skipped, s.lost, s.late = st.answered, st.skipped, st.lost, st.late
         s.degraded, s.standing = st.degraded, st.standing
-        s.latency_us_p50 = percentile(st.latencies_us, 50)
-        s.latency_us_p99 = percentile(st.latencies_us, 99)
-        s.host_us_p50 = percentile(self._host_us, 50)
-        s.host_us_p99 = percentile(self._host_us, 99)
-        s.step_us_p50 = percentile(self._steps, 50)
-        s.step_us_p99 = percentile(self._steps, 99)
-        s.record_us_p50 = percentile(self._record_us, 50)
-        s.record_us_p99 = percentile(self._record_us, 99)
+        s.latency_us_p50 = st.latencies_us.percentile(50)
+        s.latency_us_p99 = st.latencies_us.percentile(99)
+        s.host_us_p50 = self.host_us.percentile(50)
+        s.host_us_p99 = self.host_us.percentile(99)
+        s.step_us_p50 = self.steps_us.percentile(50)
+        s.step_us_p99 = self.steps_us.percentile(99)
+        s.record_us_p50 = self.record_us.percentile(50)
+        s.record_us_p99 = self.record_us.percentile(99)
 
     def _finish(self) -> None:
         s = self.summary
