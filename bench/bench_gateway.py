@@ -110,6 +110,7 @@ def one_run(device: Device, rate: int, seconds: float, record: bool,
     rec_us = runner.record_us
     row: dict[str, object] = {
         "rate": rate, "record": record, "outcome": summary.outcome,
+        "stop_reason": summary.stop_reason, "wall_s": summary.wall_s,
         "samples": summary.samples, "answered": summary.answered, "skipped": summary.skipped,
         "late": summary.late, "lost": summary.lost,
         "p50": pct(host, 50), "p99": pct(host, 99), "p999": pct(host, 99.9),
@@ -184,7 +185,8 @@ def main() -> int:
                     row = one_run(device, rate, seconds, record, out)
                     rows.append(row)
                     print(f"  {rate:5d} Hz recording {'on ' if record else 'off'}: "
-                          f"p50 {row['p50']:.0f} us, p99 {row['p99']:.0f} us", flush=True)
+                          f"p50 {row['p50']:.0f} us, p99 {row['p99']:.0f} us "
+                          f"({row['stop_reason']})", flush=True)
         print(f"\n{rows[0]['realtime']}")
         print(f"\nreceive -> send on this machine ({seconds:g} s runs, device on a pty in its own "
               "process; os load average " + " ".join(f"{x:.2f}" for x in os.getloadavg()) + ")")
@@ -200,7 +202,8 @@ def main() -> int:
         if args.long > 0:
             rate = max(rates)
             r = one_run(device, rate, args.long, True, out)
-            print(f"\nlong run: {args.long:g} s at {rate} Hz, recording on: {r['samples']} "
+            print(f"\nlong run: {args.long:g} s asked, {r['wall_s']:.0f} s run ({r['stop_reason']}) "
+                  f"at {rate} Hz, recording on: {r['samples']} "
                   f"samples, answered {r['answered']}, p99 {r['p99']:.0f} us, every record in "
                   f"the file: {r['complete']} ({r['counts']})")
         t_up, t_back, lost = link_loss_run(device, out)
