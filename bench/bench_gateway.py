@@ -202,8 +202,8 @@ def main() -> int:
         if args.long > 0:
             rate = max(rates)
             r = one_run(device, rate, args.long, True, out)
-            print(f"\nlong run: {args.long:g} s asked, {r['wall_s']:.0f} s run ({r['stop_reason']}) "
-                  f"at {rate} Hz, recording on: {r['samples']} "
+            print(f"\nlong run: {args.long:g} s asked, {r['wall_s']:.0f} s run "
+                  f"({r['stop_reason']}) at {rate} Hz, recording on: {r['samples']} "
                   f"samples, answered {r['answered']}, p99 {r['p99']:.0f} us, every record in "
                   f"the file: {r['complete']} ({r['counts']})")
         t_up, t_back, lost = link_loss_run(device, out)
