@@ -29,6 +29,7 @@ from typing import Any
 from firmware_proto.messages import Config
 from gateway.exceptions import GatewayError
 from gateway.link import SerialLink
+from gateway.live import is_loopback, live_address
 from gateway.recorder import check_log_path
 from gateway.runner import GatewayRunner, RunnerConfig, RunSummary
 
@@ -140,6 +141,9 @@ def register(sub: Any) -> None:
                    help="walking cycle interval, ms (not with --learn)")
     p.add_argument("--learn", action="store_true", help="let the Sarsa learner choose the WCI")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
+    p.add_argument("--live", nargs="?", const="127.0.0.1:8765", default=None,
+                   metavar="HOST:PORT", help="serve the session live to Foxglove (WebSocket; "
+                   "default 127.0.0.1:8765, loopback only unless you name another address)")
     p.set_defaults(func=run)
 
 
@@ -217,6 +221,7 @@ def run(args: argparse.Namespace) -> int:
         log_path = _log_path(args.log)
         if log_path is not None:
             check_log_path(log_path)
+        live = None if args.live is None else live_address(args.live)
         robot = load_robot(args.robot)
         controller = Controller(robot, wci_ms=args.wci, learn=args.learn or None,
                                 seed=args.seed)
@@ -234,15 +239,20 @@ def run(args: argparse.Namespace) -> int:
         return refuse(str(exc))
     recorder = None
     try:
-        if log_path is not None:
+        if log_path is not None or live is not None:
             from gateway.record_worker import BackgroundRecorder
 
-            recorder = BackgroundRecorder(log_path, metadata={
+            recorder = BackgroundRecorder(log_path, live=live, metadata={
                 "robot": {"name": robot.name, "description": _robot_text(args.robot)},
                 "run": {"url": url, "wci_ms": args.wci, "learn": args.learn, "seed": args.seed,
                         "duration_s": args.duration}})
             recorder.add_attachment("robot.toml", "application/toml",
                                     _robot_text(args.robot).encode())
+            if recorder.live_address is not None:
+                print(f"live view: ws://{recorder.live_address} (Foxglove: Open connection, "
+                      "Foxglove WebSocket)" + ("" if live is None or is_loopback(live[0]) else
+                      "; reachable from the network: anyone who can reach it sees the "
+                      "session (read-only)"), flush=True)
     except GatewayError as exc:
         link.close()
         return refuse(str(exc))

@@ -15,6 +15,12 @@ JSON to MCAP records, zstd compression, file writes.  So
 - the child ignores the terminal's signals and finishes the file (summary, index) when the
   parent closes the pipe, even if the parent was killed.
 
+The same child serves the live view (``live=(host, port)``, :mod:`gateway.live`): every
+JSON record it gets is also handed to a Foxglove WebSocket server, so the loop pays
+nothing more for watching a session live.  With ``path=None`` the child only serves the
+live view and writes nothing to disk (``fourphase run --log none --live``); the loop's side
+is the same either way.  A live view that fails stops serving and never fails the file.
+
 Pipe records, parent → child: ``kind u8, length u32`` then the body (see ``_pack_*``).
 Status, child → parent: one JSON object per line.
 """
@@ -32,10 +38,13 @@ import subprocess
 import sys
 import time
 from pathlib import Path
-from typing import Any, BinaryIO
+from typing import TYPE_CHECKING, Any, BinaryIO
 
-from gateway.exceptions import RecorderError, RecorderWriteError
+from gateway.exceptions import GatewayError, RecorderError, RecorderWriteError
 from gateway.recorder import SessionRecorder, check_log_path
+
+if TYPE_CHECKING:
+    from gateway.live import LiveView
 
 _HEAD = struct.Struct("<BI")
 _MSG = struct.Struct("<qq")
@@ -50,7 +59,11 @@ class BackgroundRecorder:
     Parameters
     ----------
     path, metadata, overwrite, flush_every_s
-        As for :class:`~gateway.recorder.SessionRecorder`.
+        As for :class:`~gateway.recorder.SessionRecorder`; ``path=None`` records nothing to
+        disk (then ``live`` must be given).
+    live
+        ``(host, port)`` to serve the session live to Foxglove from the child (port 0: a
+        free one, see :attr:`live_address`); None: no live view.
     backlog_limit
         Bytes the parent may hold for a child that cannot keep up before the recorder is
         declared failed.
@@ -60,15 +73,20 @@ class BackgroundRecorder:
 
     def __init__(
         self,
-        path: str | os.PathLike[str],
+        path: str | os.PathLike[str] | None,
         metadata: dict[str, dict[str, Any]] | None = None,
         *,
         overwrite: bool = False,
         flush_every_s: float = 1.0,
         backlog_limit: int = 256 << 20,
         start_timeout_s: float = 20.0,
+        live: tuple[str, int] | None = None,
     ) -> None:
-        self.path = check_log_path(path, overwrite=overwrite)
+        if path is None and live is None:
+            raise RecorderError("nothing to do: no session file and no live view")
+        self.path = None if path is None else check_log_path(path, overwrite=overwrite)
+        self.live = live
+        self.live_address: str | None = None  #: HOST:PORT the live view listens on
         self.backlog_limit = backlog_limit
         self.failure: str | None = None
         self.closed = False
@@ -78,10 +96,15 @@ class BackgroundRecorder:
         self._pending = bytearray()
         self._lines = b""
         self._commits = 0
-        argv = [sys.executable, "-m", "gateway.record_worker", str(self.path),
+        argv = [sys.executable, "-m", "gateway.record_worker",
+                *([] if self.path is None else [str(self.path)]),
                 "--flush-every", repr(flush_every_s)]
         if overwrite:
             argv.append("--overwrite")
+        if live is not None:
+            from gateway.live import format_address
+
+            argv += ["--live", format_address(*live)]
         try:
             self._proc = subprocess.Popen(argv, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                                           start_new_session=True, close_fds=True)
@@ -97,12 +120,15 @@ class BackgroundRecorder:
             remaining = deadline - time.monotonic()
             if remaining <= 0 or (self._proc.poll() is not None and not self._read_status(0)):
                 self._kill()
-                raise RecorderError(f"the session recorder for {self.path} did not start"
+                what = self.path if self.path is not None else "the live view"
+                raise RecorderError(f"the session recorder for {what} did not start"
                                     f" (exit code {self._proc.returncode})")
             self._read_status(min(remaining, 0.1))
         if "error" in self._status:
             self._kill()
             raise RecorderError(str(self._status["error"]))
+        live_at = self._status.get("live")
+        self.live_address = str(live_at) if live_at else None
         for fd in (self._out, self._in):
             os.set_blocking(fd, False)
         for name, data in (metadata or {}).items():
@@ -306,21 +332,48 @@ def worker_main(argv: list[str] | None = None) -> int:
     import argparse
 
     p = argparse.ArgumentParser(prog="python -m gateway.record_worker")
-    p.add_argument("path", type=Path)
+    p.add_argument("path", type=Path, nargs="?", default=None,
+                   help="the session file (none: serve the live view only)")
     p.add_argument("--flush-every", type=float, default=1.0)
     p.add_argument("--overwrite", action="store_true")
+    p.add_argument("--live", default=None, metavar="HOST:PORT",
+                   help="also serve the session live to Foxglove (gateway.live)")
     args = p.parse_args(argv)
     for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
         signal.signal(sig, signal.SIG_IGN)  # the parent decides when the session ends
     inp = sys.stdin.buffer
     out = sys.stdout.buffer
+    if args.path is None and args.live is None:
+        _status(out, error="the recorder needs a session file, --live, or both")
+        return 2
+    live = None
+    rec: SessionRecorder | None = None
     try:
-        rec = SessionRecorder(args.path, overwrite=args.overwrite,
-                              flush_every_s=args.flush_every)
-    except RecorderError as exc:
+        if args.live is not None:  # first: an address in use must leave no file behind
+            from gateway.live import LiveView, parse_live_address
+
+            live = LiveView(*parse_live_address(args.live))
+        if args.path is not None:
+            rec = SessionRecorder(args.path, overwrite=args.overwrite,
+                                  flush_every_s=args.flush_every)
+    except GatewayError as exc:
+        if live is not None:
+            live.close()
         _status(out, error=str(exc))
         return 2
-    _status(out, ready=True)
+    _status(out, ready=True, live=None if live is None else live.address)
+    try:
+        return _serve(inp, out, rec, live)
+    finally:
+        if live is not None:
+            live.close()
+
+
+def _serve(inp: BinaryIO, out: BinaryIO, rec: SessionRecorder | None,
+           live: LiveView | None) -> int:
+    """Hand every record to the file and to the live view until the parent closes the pipe."""
+    if rec is None:
+        _status(out, recorded="nothing is recorded to disk (live view only)")
     reported_safe = -1
     summary: dict[str, Any] | None = None
     close_log_ns: int | None = None
@@ -332,37 +385,29 @@ def worker_main(argv: list[str] | None = None) -> int:
         body = _read_exact(inp, length) if length else b""
         if body is None:
             break
-        if rec.failure is not None:
-            if kind == _CLOSE_KIND:
-                break
+        if kind == _CLOSE_KIND:
+            closing = json.loads(body)
+            summary, close_log_ns = closing.get("summary"), closing.get("log_ns")
+            break
+        if live is not None and kind == _MSG_KIND:
+            live = _serve_live(live, body, out)
+        if rec is None or rec.failure is not None:
             continue  # drain, so that the parent never blocks on a failed child
         try:
-            if kind == _MSG_KIND:
-                tlen = body[0]
-                topic = body[1:1 + tlen].decode()
-                log_ns, publish_ns = _MSG.unpack_from(body, 1 + tlen)
-                rec.write(topic, log_ns, body[1 + tlen + 16:],
-                          None if publish_ns < 0 else publish_ns)
-            elif kind == _META_KIND:
-                meta = json.loads(body)
-                rec.add_metadata(meta["name"], meta["data"])
-            elif kind == _ATTACH_KIND:
-                (hlen,) = struct.unpack_from("<I", body)
-                info = json.loads(body[4:4 + hlen])
-                rec.add_attachment(info["name"], info["media_type"], body[4 + hlen:],
-                                   info["log_ns"])
-            elif kind == _FLUSH_KIND:
-                rec.flush()
-            elif kind == _CLOSE_KIND:
-                closing = json.loads(body)
-                summary, close_log_ns = closing.get("summary"), closing.get("log_ns")
-                break
+            _record(rec, kind, body)
         except RecorderWriteError as exc:
             _status(out, failed=str(exc), recorded=exc.recorded, safe=rec.messages_safe)
             continue
         if rec.messages_safe != reported_safe:
             reported_safe = rec.messages_safe
             _status(out, safe=rec.messages_safe, recorded=rec.recorded())
+    if live is not None and summary is not None:
+        with contextlib.suppress(Exception):
+            live.write("/summary", close_log_ns or 0, summary)
+    if rec is None:
+        _status(out, closed=True, safe=0, recorded="nothing was recorded to disk (live view "
+                "only)")
+        return 0
     try:
         rec.close(summary, close_log_ns)
     except RecorderWriteError as exc:
@@ -373,6 +418,44 @@ def worker_main(argv: list[str] | None = None) -> int:
         return 1
     _status(out, closed=True, safe=rec.messages_safe, recorded=rec.recorded())
     return 0
+
+
+def _record(rec: SessionRecorder, kind: int, body: bytes) -> None:
+    """One pipe record into the session file."""
+    if kind == _MSG_KIND:
+        tlen = body[0]
+        topic = body[1:1 + tlen].decode()
+        log_ns, publish_ns = _MSG.unpack_from(body, 1 + tlen)
+        rec.write(topic, log_ns, body[1 + tlen + 16:], None if publish_ns < 0 else publish_ns)
+    elif kind == _META_KIND:
+        meta = json.loads(body)
+        rec.add_metadata(meta["name"], meta["data"])
+    elif kind == _ATTACH_KIND:
+        (hlen,) = struct.unpack_from("<I", body)
+        info = json.loads(body[4:4 + hlen])
+        rec.add_attachment(info["name"], info["media_type"], body[4 + hlen:], info["log_ns"])
+    elif kind == _FLUSH_KIND:
+        rec.flush()
+
+
+def _serve_live(live: LiveView, body: bytes, out: BinaryIO) -> LiveView | None:
+    """One message record to the live view; a live view that fails is dropped (the file
+    goes on): returns the live view, or None once it failed."""
+    tlen = body[0]
+    topic = body[1:1 + tlen].decode()
+    if topic not in live.topics:
+        return live
+    log_ns, _ = _MSG.unpack_from(body, 1 + tlen)
+    try:
+        live.write(topic, log_ns, body[1 + tlen + 16:])
+    except Exception as exc:  # any failure of the live server must not reach the file
+        why = f"the live view stopped: {type(exc).__name__}: {exc}"
+        _status(out, live_failed=why)
+        print(f"fourphase: {why} (the session and its recording go on)", file=sys.stderr)
+        with contextlib.suppress(Exception):
+            live.close()
+        return None
+    return live
 
 
 if __name__ == "__main__":
