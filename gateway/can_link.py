@@ -9,11 +9,19 @@ sender's frames in order, which is all COBS needs: no further rules, and any mes
 (≤ 130 bytes on the wire) crosses in at most three FD frames.
 
 URL: ``can://INTERFACE/CHANNEL?node=1&fd=1&bitrate=1000000`` (python-can interface
-names: ``virtual``, ``socketcan``, ``pcan``, ...).
+names: ``virtual``, ``socketcan``, ``pcan``, ``udp_multicast``, ...).
+
+``udp_multicast`` is python-can's software bus between processes (and hosts on one LAN):
+CHANNEL is a multicast group (``239.74.163.2``, or an IPv6 ``ff..`` group) and ``port=``
+its UDP port (default 43113).  A bus is its *port*: python-can binds every member to
+``("", port)``, and Linux delivers a multicast datagram to every socket on that port that
+any member joined a group for, so two groups on one port see each other's frames.  Give
+two sessions on one machine two ports.
 """
 
 from __future__ import annotations
 
+import ipaddress
 import threading
 import urllib.parse
 from dataclasses import dataclass
@@ -54,6 +62,17 @@ class CanUrl:
     node: int = 1
     fd: bool = True
     bitrate: int | None = None
+    port: int | None = None  #: the UDP port of a ``udp_multicast`` bus
+
+
+def _check_multicast_group(url: str, group: str) -> None:
+    try:
+        multicast = ipaddress.ip_address(group).is_multicast
+    except ValueError:
+        multicast = False
+    if not multicast:
+        raise LinkError(f"{url!r}: a udp_multicast channel is a multicast group address "
+                        f"(224.0.0.0/4 or ff00::/8), e.g. 239.74.163.2; got {group!r}")
 
 
 def parse_can_url(url: str) -> CanUrl:
@@ -61,18 +80,27 @@ def parse_can_url(url: str) -> CanUrl:
     if parts.scheme != "can" or not parts.netloc:
         raise LinkError(f"not a CAN URL: {url!r} (want can://INTERFACE/CHANNEL?node=1&fd=1)")
     query = urllib.parse.parse_qs(parts.query)
-    unknown = set(query) - {"node", "fd", "bitrate"}
+    unknown = set(query) - {"node", "fd", "bitrate", "port"}
     if unknown:
-        raise LinkError(f"{url!r}: unknown option(s) {sorted(unknown)}; known: bitrate, fd, node")
+        raise LinkError(f"{url!r}: unknown option(s) {sorted(unknown)}; known: bitrate, fd, "
+                        "node, port (udp_multicast)")
     try:
         node = int(query.get("node", ["1"])[0])
         fd = query.get("fd", ["1"])[0] not in ("0", "false", "no")
         bitrate = int(query["bitrate"][0]) if "bitrate" in query else None
+        port = int(query["port"][0]) if "port" in query else None
     except ValueError as exc:
-        raise LinkError(f"{url!r}: {exc}") from None
+        raise LinkError(f"{url!r}: node, bitrate and port must be integers ({exc})") from None
     if not 0 <= node <= 0x7F:
         raise LinkError(f"{url!r}: node must be 0..127")
-    return CanUrl(parts.netloc, parts.path.lstrip("/") or "0", node, fd, bitrate)
+    channel = parts.path.lstrip("/") or "0"
+    if parts.netloc == "udp_multicast":
+        _check_multicast_group(url, channel)
+        if port is not None and not 1 <= port <= 65535:
+            raise LinkError(f"{url!r}: port must be 1..65535")
+    elif port is not None:
+        raise LinkError(f"{url!r}: port= is an option of udp_multicast only")
+    return CanUrl(parts.netloc, channel, node, fd, bitrate, port)
 
 
 def open_bus(spec: CanUrl) -> Any:
@@ -82,10 +110,18 @@ def open_bus(spec: CanUrl) -> Any:
                               "fd": spec.fd}
     if spec.bitrate is not None:
         kwargs["bitrate"] = spec.bitrate
+    if spec.port is not None:
+        kwargs["port"] = spec.port
     try:
         return can.Bus(**kwargs)
-    except (can.CanError, OSError, ValueError, ImportError) as exc:
-        raise LinkError(f"cannot open CAN bus {spec.interface}/{spec.channel}: {exc}") from exc
+    except (can.CanError, OSError, ValueError, ImportError, RuntimeError) as exc:
+        why = str(exc)
+        if exc.__cause__ is not None and str(exc.__cause__) not in why:
+            why += f": {exc.__cause__}"  # python-can puts the OS error in the cause
+        if spec.interface == "socketcan":
+            why += (" (no SocketCAN here? it needs the can modules and the interface up: "
+                    f"sudo ip link set {spec.channel} up type can bitrate 1000000)")
+        raise LinkError(f"cannot open CAN bus {spec.interface}/{spec.channel}: {why}") from exc
 
 
 class CanStreamPort:
