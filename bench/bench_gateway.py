@@ -21,6 +21,14 @@ from the kill to the device answering again and from that to a re-armable reconn
 
 Goals (issue 12, this machine): p99 <= 300 us at 1 kHz with recording on, recording <= 10 %
 of the tick, no record dropped over 10 minutes at 1 kHz (``--long 600``).
+
+    .venv/bin/python bench/bench_gateway.py --live [--seconds 30] [--rounds 3]
+
+compares, in the same invocation and alternating, recording on with the live view off
+against recording on with the live view on (issue 13) and a real Foxglove WebSocket client
+(``websockets``, in its own process) subscribed to every channel; the client's message
+count is printed beside.  Goal: the loop's p99 no more than 10 % worse.  (The link-loss run
+is skipped with ``--live``.)
 """
 
 from __future__ import annotations
@@ -94,12 +102,61 @@ def count_topics(path: Path) -> dict[str, int]:
     return {summary.channels[cid].topic: n for cid, n in by_id.items()}
 
 
+class LiveClient:
+    """A Foxglove WebSocket client in its own process, subscribed to every channel."""
+
+    def __init__(self, url: str) -> None:
+        self.proc = subprocess.Popen([sys.executable, __file__, "--client", url],
+                                     stdout=subprocess.PIPE, text=True)
+        assert self.proc.stdout is not None
+        line = self.proc.stdout.readline()
+        if not line.startswith("subscribed"):
+            raise RuntimeError(f"live client did not subscribe: {line!r}")
+        self.channels = int(line.split()[1])
+
+    def finish(self) -> int:
+        out, _ = self.proc.communicate(timeout=30)
+        return int(out.split()[-1]) if out.strip() else -1
+
+
+def live_client_main(url: str) -> int:
+    """``--client URL``: subscribe to every channel, count messages until the server stops."""
+    import asyncio
+    import json
+
+    import websockets
+
+    async def watch() -> int:
+        n = 0
+        async with websockets.connect(url, subprotocols=["foxglove.sdk.v1"]) as ws:  # type: ignore[list-item]
+            channels: list[dict[str, object]] = []
+            while not channels:
+                msg = json.loads(await ws.recv())
+                if msg["op"] == "advertise":
+                    channels = msg["channels"]
+            await ws.send(json.dumps({"op": "subscribe", "subscriptions": [
+                {"id": k, "channelId": c["id"]} for k, c in enumerate(channels)]}))
+            print(f"subscribed {len(channels)}", flush=True)
+            try:
+                async for frame in ws:
+                    if isinstance(frame, bytes):
+                        n += 1
+            except websockets.ConnectionClosed:
+                pass
+        return n
+
+    print(asyncio.run(watch()), flush=True)
+    return 0
+
+
 def one_run(device: Device, rate: int, seconds: float, record: bool,
-            out: Path) -> dict[str, object]:
+            out: Path, live: bool = False) -> dict[str, object]:
     robot = dataclasses.replace(load_robot(), tick_hz=rate)
     link = SerialLink.open(str(device.link))
     log = out / f"bench-{rate}-{'on' if record else 'off'}-{time.monotonic_ns()}.mcap"
-    rec = BackgroundRecorder(log) if record else None
+    rec = (BackgroundRecorder(log, live=("127.0.0.1", 0) if live else None) if record
+           else None)
+    client = LiveClient(f"ws://{rec.live_address}") if live and rec is not None else None
     cfg = RunnerConfig(duration_s=seconds, device=Config(rate_hz=rate), realtime=True,
                        miss_window=max(50, rate // 4), miss_budget=max(10, rate // 20))
     runner = GatewayRunner(link, Controller(robot), rec, cfg)
@@ -107,11 +164,13 @@ def one_run(device: Device, rate: int, seconds: float, record: bool,
     summary = runner.run()
     link.close()
     runner.close_log(str(log) if record else None)
+    live_messages = client.finish() if client is not None else None
     child_cpu1 = resource.getrusage(resource.RUSAGE_CHILDREN)
     host = runner._host_us
     rec_us = runner._record_us
     row: dict[str, object] = {
         "rate": rate, "record": record, "outcome": summary.outcome,
+        "stop": summary.stop_reason,
         "samples": summary.samples, "answered": summary.answered, "skipped": summary.skipped,
         "late": summary.late, "lost": summary.lost,
         "p50": pct(host, 50), "p99": pct(host, 99), "p999": pct(host, 99.9),
@@ -122,6 +181,7 @@ def one_run(device: Device, rate: int, seconds: float, record: bool,
                       - (child_cpu0.ru_utime + child_cpu0.ru_stime)) / summary.wall_s,
         "realtime": runner.realtime_report.line() if runner.realtime_report else "",
         "recorder_failure": summary.recorder_failure,
+        "live": live, "live_messages": live_messages,
     }
     if record:
         counts = count_topics(log)
@@ -163,6 +223,27 @@ def link_loss_run(device: Device, out: Path) -> tuple[float, float, float]:
     return marks["up"] - marks["kill"], up_to_back, summary.link_lost_s
 
 
+def summarise_live(rows: list[dict[str, object]]) -> None:
+    """Per rate: the medians over rounds of p50 and p99, live view off against on (rounds
+    whose session did not complete, e.g. a device process stalled past its watchdog by the
+    machine's load, are left out and counted)."""
+    print("\nlive view off vs on (recording on in both; medians over the completed rounds):")
+    for rate in sorted({int(str(r["rate"])) for r in rows}):
+        done = [r for r in rows if r["rate"] == rate and r["outcome"] == "completed"]
+        n_off = sum(1 for r in done if not r["live"])
+        n_on = len(done) - n_off
+        if not n_off or not n_on:
+            print(f"  {rate:5d} Hz: not enough completed rounds")
+            continue
+        print(f"  {rate:5d} Hz: {n_off} rounds off, {n_on} on completed")
+        for q in ("p50", "p99", "p999"):
+            off = [float(str(r[q])) for r in done if not r["live"]]
+            on = [float(str(r[q])) for r in done if r["live"]]
+            a, b = statistics.median(off), statistics.median(on)
+            print(f"  {rate:5d} Hz {q:>5}: off {a:6.0f} us, on {b:6.0f} us "
+                  f"({100 * (b - a) / a:+.0f} %)")
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -172,7 +253,13 @@ def main() -> int:
     ap.add_argument("--long", type=float, default=0.0,
                     help="then one recorded run this long at the highest rate")
     ap.add_argument("--quick", action="store_true", help="5 s runs")
+    ap.add_argument("--live", action="store_true",
+                    help="compare recording on with the live view off and on (a client "
+                         "subscribed to every channel)")
+    ap.add_argument("--client", default=None, help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if args.client is not None:
+        return live_client_main(args.client)
     seconds = 5.0 if args.quick else args.seconds
     rates = [int(r) for r in args.rates.split(",")]
     out = Path(tempfile.mkdtemp(prefix="bench-gateway-"))
@@ -180,31 +267,40 @@ def main() -> int:
     device.start()
     rows = []
     try:
+        pairs = ((True, False), (True, True)) if args.live else ((False, False), (True, False))
         for rate in rates:
             for _ in range(args.rounds):
-                for record in (False, True):
-                    row = one_run(device, rate, seconds, record, out)
+                for record, live in pairs:
+                    row = one_run(device, rate, seconds, record, out, live)
                     rows.append(row)
-                    print(f"  {rate:5d} Hz recording {'on ' if record else 'off'}: "
+                    print(f"  {rate:5d} Hz recording {'on ' if record else 'off'}"
+                          f"{', live view on' if live else ''}: "
                           f"p50 {row['p50']:.0f} us, p99 {row['p99']:.0f} us", flush=True)
         print(f"\n{rows[0]['realtime']}")
         print(f"\nreceive -> send on this machine ({seconds:g} s runs, device on a pty in its own "
               "process; os load average " + " ".join(f"{x:.2f}" for x in os.getloadavg()) + ")")
-        print(f"{'rate':>6} {'rec':>4} {'p50':>7} {'p99':>7} {'p99.9':>7} {'max':>8} "
+        print(f"{'rate':>6} {'rec':>4} {'live':>4} {'p50':>7} {'p99':>7} {'p99.9':>7} {'max':>8} "
               f"{'samples':>8} {'skipped':>7} {'late':>5} {'lost':>5} "
-              f"{'rec p50':>8} {'rec p99':>8} {'share':>6} {'child':>6} complete")
+              f"{'rec p50':>8} {'rec p99':>8} {'share':>6} {'child':>6} complete  live msgs")
         for r in rows:
-            print(f"{r['rate']:>6} {'on' if r['record'] else 'off':>4} {r['p50']:>6.0f}u "
+            print(f"{r['rate']:>6} {'on' if r['record'] else 'off':>4} "
+                  f"{'on' if r['live'] else 'off':>4} {r['p50']:>6.0f}u "
                   f"{r['p99']:>6.0f}u {r['p999']:>6.0f}u {r['max']:>7.0f}u {r['samples']:>8} "
                   f"{r['skipped']:>7} {r['late']:>5} {r['lost']:>5} "
                   + (f"{r['rec_p50']:>7.1f}u {r['rec_p99']:>7.1f}u {100 * r['rec_share']:>5.1f}% "
-                     f"{100 * r['child_cpu']:>5.1f}% {r['complete']}" if r["record"] else ""))
+                     f"{100 * r['child_cpu']:>5.1f}% {r['complete']!s:>8}" if r["record"] else "")
+                  + (f"  {r['live_messages']}" if r["live"] else "")
+                  + ("" if r["outcome"] == "completed" else f"  {r['outcome']}: {r['stop']}"))
+        if args.live:
+            summarise_live(rows)
         if args.long > 0:
             rate = max(rates)
             r = one_run(device, rate, args.long, True, out)
             print(f"\nlong run: {args.long:g} s at {rate} Hz, recording on: {r['samples']} "
                   f"samples, answered {r['answered']}, p99 {r['p99']:.0f} us, every record in "
                   f"the file: {r['complete']} ({r['counts']})")
+        if args.live:
+            return 0
         t_up, t_back, lost = link_loss_run(device, out)
         print(f"\nlink loss: the device process killed and started again: it answered "
               f"{t_up:.2f} s after the kill (Python start-up); the gateway was re-armable "

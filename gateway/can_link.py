@@ -118,6 +118,9 @@ def open_bus(spec: CanUrl) -> Any:
         why = str(exc)
         if exc.__cause__ is not None and str(exc.__cause__) not in why:
             why += f": {exc.__cause__}"  # python-can puts the OS error in the cause
+        if spec.interface == "udp_multicast" and "No such device" in why:
+            why += (" (no route for multicast on this machine: sudo ip route add "
+                    f"{spec.channel}/32 dev lo keeps the bus on this machine)")
         if spec.interface == "socketcan":
             why += (" (no SocketCAN here? it needs the can modules and the interface up: "
                     f"sudo ip link set {spec.channel} up type can bitrate 1000000)")

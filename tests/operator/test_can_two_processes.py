@@ -8,7 +8,9 @@ so concurrent test runs on this shared machine do not share a bus.
 
 from __future__ import annotations
 
+import os
 import random
+import shutil
 import signal
 import socket
 import subprocess
@@ -122,6 +124,37 @@ def test_two_buses_on_one_machine_are_kept_apart_by_their_port() -> None:
     assert code == 0, err
     assert run.returncode == 1, run.stdout + run.stderr  # nobody answers on the other bus
     assert "no CAPS" in run.stdout + run.stderr
+
+
+def _can_unshare_net() -> bool:
+    if os.geteuid() != 0 or shutil.which("unshare") is None or shutil.which("ip") is None:
+        return False
+    return subprocess.run(["unshare", "-n", "true"], capture_output=True,
+                          check=False).returncode == 0
+
+
+@pytest.mark.skipif(not _can_unshare_net(), reason="needs root, unshare and ip")
+def test_without_a_multicast_route_it_says_what_to_add_and_with_it_loopback_works(
+        tmp_path: Path) -> None:
+    # A network namespace with only `lo`: no route for multicast, as on a machine with no
+    # network.  The bus cannot be opened, and the message says which route to add ...
+    url = bus_url()
+    group = parse_can_url(url).channel
+    cmd = " ".join(FOURPHASE) + f" device serve --can '{url}' --duration 1"
+    r = subprocess.run(["unshare", "-n", "sh", "-c", f"ip link set lo up && {cmd}"],
+                       capture_output=True, text=True, timeout=60, check=False)
+    assert r.returncode == 2, r.stdout + r.stderr
+    assert "No such device" in r.stderr
+    assert f"sudo ip route add {group}/32 dev lo" in r.stderr and "Traceback" not in r.stderr
+    # ... and with that route a session runs on loopback alone
+    run = " ".join(FOURPHASE) + f" run --no-rt --quiet --port '{url}' --duration 2 --log none"
+    script = (f"ip link set lo up && ip route add {group}/32 dev lo || exit 9\n"
+              f"{cmd.replace('--duration 1', '--duration 30')} > /dev/null 2>&1 &\n"
+              f"DEV=$!; sleep 1.5; {run}; rc=$?; kill $DEV; wait $DEV; exit $rc")
+    r = subprocess.run(["unshare", "-n", "sh", "-c", script], capture_output=True, text=True,
+                       timeout=60, check=False, cwd=tmp_path)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "DISARM acknowledged" in r.stdout
 
 
 BAD = [

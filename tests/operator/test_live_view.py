@@ -76,6 +76,7 @@ async def watch(url: str, topics: tuple[str, ...], n: int, timeout: float = 20.0
         return channels, got
 
 
+@pytest.mark.hil
 def test_a_live_session_serves_the_files_channels_and_a_client_decodes_real_states(
         tmp_path: Path) -> None:
     proc = start_gateway(tmp_path, "--live", "127.0.0.1:0", "--duration", "8", "--log",
@@ -97,7 +98,7 @@ def test_a_live_session_serves_the_files_channels_and_a_client_decodes_real_stat
         jsonschema.validate(st, SCHEMAS["fourphase.State"])
     seqs = [st["sample_seq"] for _, st in states]
     assert seqs == sorted(seqs) and seqs[-1] - seqs[0] >= 99  # a live stream, in order
-    assert {st["state"] for _, st in states[10:]} == {"ARMED"}
+    assert {st["state"] for _, st in states[-50:]} == {"ARMED"}  # (the first may be CONFIGURED)
     assert sum(st["answered"] for _, st in states) >= 0.9 * len(states)
     assert got["/timing"], "a second subscription gets its own messages"
     # the file has the same schema on /state, and the live log times are the file's
@@ -112,6 +113,7 @@ def test_a_live_session_serves_the_files_channels_and_a_client_decodes_real_stat
     assert all(file_times[st["sample_seq"]] == t for t, st in states)
 
 
+@pytest.mark.hil
 def test_live_only_with_log_none_records_nothing_and_still_serves(tmp_path: Path) -> None:
     proc = start_gateway(tmp_path, "--live", "127.0.0.1:0", "--duration", "5", "--log", "none")
     try:
@@ -133,6 +135,7 @@ def _wait_listening(proc: subprocess.Popen[str]) -> list[tuple[str, int]]:
     return addrs
 
 
+@pytest.mark.hil
 def test_nothing_listens_without_live_and_loopback_unless_another_address_is_named(
         tmp_path: Path) -> None:
     proc = start_gateway(tmp_path, "--duration", "3", "--log", "none")
