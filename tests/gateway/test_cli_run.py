@@ -10,6 +10,8 @@ import pytest
 from gateway.cli import main
 from replay.reader import load_session
 
+from ..realtime import realtime
+
 
 @pytest.fixture(autouse=True)
 def in_tmp(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
@@ -68,6 +70,7 @@ def test_an_existing_log_file_is_refused_before_the_port_is_opened(
     assert (in_tmp / "old.mcap").read_bytes() == b"precious"
 
 
+@realtime
 def test_seed_zero_is_a_seed_like_any_other(capsys: pytest.CaptureFixture[str],
                                             in_tmp: Path) -> None:
     code, out, err = run(["--seed", "0", "--duration", "0.6", "--log", "s.mcap", "--quiet"],
@@ -78,6 +81,7 @@ def test_seed_zero_is_a_seed_like_any_other(capsys: pytest.CaptureFixture[str],
     assert session.metadata["run"]["seed"] == 0
 
 
+@realtime
 def test_the_real_time_self_test_is_printed_in_one_line_and_recorded(
     capsys: pytest.CaptureFixture[str], in_tmp: Path,
 ) -> None:
@@ -94,6 +98,7 @@ def test_the_real_time_self_test_is_printed_in_one_line_and_recorded(
         assert "RLIMIT_RTPRIO" in meta["sched_note"]
 
 
+@realtime
 def test_the_default_run_records_a_complete_session_file(
     capsys: pytest.CaptureFixture[str], in_tmp: Path,
 ) -> None:

@@ -39,6 +39,12 @@ from hil.virtual_device import VirtualDevice
 from replay.reader import load_session
 from replay.rerun import rerun
 
+from ..realtime import realtime
+
+# Every case runs a real-time session on this machine: the one re-run policy for wall-clock
+# cases applies (tests/realtime.py).
+pytestmark = [realtime]
+
 EXTEND_ALL = tuple(Valve(ValveMode.EXTEND, 100) for _ in range(N_VALVES))
 
 

@@ -98,6 +98,8 @@ def test_a_good_pot_passes_every_check() -> None:
     assert check(result()) == []
 
 
+@pytest.mark.hil
+@realtime
 def test_a_pot_that_does_not_move_is_found_by_a_real_sweep() -> None:
     plant = StandPlant(seed=3)
     plant.speed[5] = 0.0  # RF beta's cylinder does not move (no air, or blocked)
