@@ -4,6 +4,12 @@ A complete file is read through its index (``mcap.reader.make_reader``).  A file
 end is missing (the recorder died) is read front to back with
 ``mcap.stream_reader.StreamReader`` up to the damage: everything flushed before it is
 recovered and :attr:`Session.truncated` says so.
+
+Messages are kept as the bytes that were recorded (``Session.raw``); JSON topics are
+decoded on first use (:meth:`Session.topic`), and a message that is not valid JSON raises
+:class:`~replay.exceptions.SessionContentError` naming the topic, the message and how
+many before it were usable.  Every way a file can be unusable gives a
+:class:`~replay.exceptions.SessionFileError` whose text says what is wrong.
 """
 
 from __future__ import annotations
@@ -16,26 +22,71 @@ from typing import Any
 
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
-from mcap.records import Channel, Message, Metadata
+from mcap.records import Attachment, Channel, Header, Message, Metadata
 from mcap.stream_reader import StreamReader
 
-from replay.exceptions import SessionFileError
+from replay.exceptions import SessionContentError, SessionFileError
+
+__all__ = ["MCAP_MAGIC", "RAW_TOPICS", "Session", "load_session"]
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
+RAW_TOPICS = ("/link/rx", "/link/tx")
+_READ_ERRORS = (McapError, ValueError, EOFError, struct.error, KeyError, IndexError,
+                AssertionError, TypeError)
 
 
 @dataclass
 class Session:
-    """One recorded session.  Lists hold ``(log_ns, payload)`` in recording order."""
+    """One recorded session.
+
+    ``raw`` maps each topic to its ``(log_ns, bytes)`` in recording order; ``metadata``
+    each metadata record's name to its values (JSON values decoded); ``attachments`` each
+    attachment's name to its bytes.
+    """
 
     path: Path
     metadata: dict[str, dict[str, Any]] = field(default_factory=dict)
-    messages: dict[str, list[tuple[int, Any]]] = field(default_factory=dict)
+    raw: dict[str, list[tuple[int, bytes]]] = field(default_factory=dict)
+    attachments: dict[str, bytes] = field(default_factory=dict)
     truncated: bool = False
     problem: str = ""
+    size: int = 0  #: bytes in the file
+    _decoded: dict[str, list[tuple[int, Any]]] = field(default_factory=dict, repr=False)
+
+    # ------------------------------------------------------------------ topics
+    @property
+    def topics(self) -> list[str]:
+        return sorted(self.raw)
+
+    def count(self, name: str) -> int:
+        return len(self.raw.get(name, ()))
 
     def topic(self, name: str) -> list[tuple[int, Any]]:
-        return self.messages.get(name, [])
+        """``(log_ns, message)`` of one topic: JSON decoded, raw topics as bytes."""
+        hit = self._decoded.get(name)
+        if hit is not None:
+            return hit
+        raw = self.raw.get(name, [])
+        if name in RAW_TOPICS:
+            out: list[tuple[int, Any]] = list(raw)
+        else:
+            out = []
+            loads = json.loads
+            for i, (t, data) in enumerate(raw):
+                try:
+                    out.append((t, loads(data)))
+                except (ValueError, UnicodeDecodeError) as exc:
+                    raise SessionContentError(
+                        f"{self.path}: {name} message {i} (log time {t / 1e9:.3f} s) is not "
+                        f"valid JSON ({exc}); the {i} {name} messages before it are usable",
+                        name, i, i) from None
+        self._decoded[name] = out
+        return out
+
+    @property
+    def messages(self) -> dict[str, list[tuple[int, Any]]]:
+        """Every topic decoded (see :meth:`topic`)."""
+        return {name: self.topic(name) for name in self.raw}
 
     @property
     def states(self) -> list[dict[str, Any]]:
@@ -53,11 +104,14 @@ class Session:
     def observations(self) -> list[dict[str, Any]]:
         return [m for _, m in self.topic("/observation")]
 
+    def events(self) -> list[tuple[int, dict[str, Any]]]:
+        """``/events`` records that are objects (anything else is skipped)."""
+        return [(t, e) for t, e in self.topic("/events") if isinstance(e, dict)]
 
-def _decode(channel: Channel, message: Message) -> Any:
-    if channel.message_encoding == "json":
-        return json.loads(message.data)
-    return bytes(message.data)
+    def describe(self) -> str:
+        """What the file holds, in one line (for messages about it)."""
+        parts = [f"{self.count(t)} {t}" for t in self.topics]
+        return ", ".join(parts) if parts else "no messages"
 
 
 def _meta(record: Metadata) -> dict[str, Any]:
@@ -65,7 +119,7 @@ def _meta(record: Metadata) -> dict[str, Any]:
     for k, v in record.metadata.items():
         try:
             out[k] = json.loads(v)
-        except json.JSONDecodeError:
+        except (ValueError, TypeError):
             out[k] = v
     return out
 
@@ -74,56 +128,82 @@ def load_session(path: str | Path) -> Session:
     """Read ``path``; raises :class:`SessionFileError` with the reason if it cannot."""
     p = Path(path)
     try:
+        size = p.stat().st_size
+        if p.is_dir():
+            raise SessionFileError(f"{p} is a directory, not a session file")
         with open(p, "rb") as f:
             head = f.read(len(MCAP_MAGIC))
     except OSError as exc:
-        raise SessionFileError(f"cannot read session {p}: {exc}") from exc
+        raise SessionFileError(f"cannot read session {p}: {exc.strerror or exc}") from exc
+    if size == 0:
+        raise SessionFileError(f"{p} is empty (0 bytes): nothing was recorded")
     if head != MCAP_MAGIC:
-        raise SessionFileError(f"{p} is not an MCAP file (bad magic {head!r})")
-    session = Session(p)
+        raise SessionFileError(f"{p} is not an MCAP file (bad magic {head[:8]!r}; "
+                               f"{size} bytes)")
+    if size == len(MCAP_MAGIC):
+        raise SessionFileError(f"{p} holds only the MCAP magic ({size} bytes): no header, "
+                               "no messages; nothing was recorded")
+    session = Session(p, size=size)
+    profile: str | None = None
     try:
         with open(p, "rb") as f:
             reader = make_reader(f)
-            header = reader.get_header()
-            summary = reader.get_summary()
-            if summary is None:
+            profile = reader.get_header().profile
+            if reader.get_summary() is None:
                 raise McapError("no summary section")
-            for schema_channel_message in reader.iter_messages(log_time_order=False):
-                _, channel, message = schema_channel_message
-                session.messages.setdefault(channel.topic, []).append(
-                    (message.log_time, _decode(channel, message)))
+            raw = session.raw
+            for _, channel, message in reader.iter_messages(log_time_order=False):
+                lst = raw.get(channel.topic)
+                if lst is None:
+                    lst = raw[channel.topic] = []
+                lst.append((message.log_time, message.data))
             for record in reader.iter_metadata():
                 session.metadata[record.name] = _meta(record)
-    except (McapError, ValueError, EOFError, OSError, struct.error) as exc:
-        session = _read_stream(p, exc)
-        header = None
-    if header is not None and header.profile != "fourphase":
+            for att in reader.iter_attachments():
+                session.attachments[att.name] = bytes(att.data)
+    except OSError as exc:
+        raise SessionFileError(f"cannot read session {p}: {exc}") from exc
+    except _READ_ERRORS as exc:
+        session, profile = _read_stream(p, size, exc)
+    if profile is not None and profile != "fourphase":
         raise SessionFileError(f"{p} is an MCAP file but not a fourphase session "
-                               f"(profile {header.profile!r})")
-    if "/state" not in session.messages and not session.truncated:
-        raise SessionFileError(f"{p} holds no /state channel: not a fourphase session")
+                               f"(profile {profile!r})")
+    if "/state" not in session.raw:
+        found = f"it holds {session.describe()}" if session.raw else "it holds no messages"
+        why = f" ({session.problem})" if session.truncated else ""
+        raise SessionFileError(f"{p} holds no /state channel, so nothing can be replayed: "
+                               f"{found}{why}")
     return session
 
 
-def _read_stream(p: Path, cause: Exception) -> Session:
-    session = Session(p, truncated=True, problem=f"index unreadable ({cause!s:.80}); "
-                                                    "read front to back")
+def _read_stream(p: Path, size: int, cause: Exception) -> tuple[Session, str | None]:
+    session = Session(p, truncated=True, size=size,
+                      problem=f"index unreadable ({type(cause).__name__}: {cause!s:.80}); "
+                              "read front to back")
     channels: dict[int, Channel] = {}
+    profile: str | None = None
+    offset = 0
     try:
         with open(p, "rb") as f:
             for record in StreamReader(f, skip_magic=False).records:
-                if isinstance(record, Channel):
+                offset = f.tell()
+                if isinstance(record, Header):
+                    profile = record.profile
+                elif isinstance(record, Channel):
                     channels[record.id] = record
                 elif isinstance(record, Message) and record.channel_id in channels:
                     ch = channels[record.channel_id]
-                    session.messages.setdefault(ch.topic, []).append(
-                        (record.log_time, _decode(ch, record)))
+                    session.raw.setdefault(ch.topic, []).append((record.log_time, record.data))
                 elif isinstance(record, Metadata):
                     session.metadata[record.name] = _meta(record)
-    except (McapError, ValueError, EOFError, struct.error) as exc:
-        session.problem += f"; stopped at damage: {type(exc).__name__}"
+                elif isinstance(record, Attachment):
+                    session.attachments[record.name] = bytes(record.data)
+    except _READ_ERRORS as exc:
+        session.problem += (f"; stopped at damage near byte {offset} of {size} "
+                            f"({type(exc).__name__})")
     except OSError as exc:
         raise SessionFileError(f"cannot read session {p}: {exc}") from exc
-    n = sum(len(v) for v in session.messages.values())
-    session.problem += f"; recovered {n} messages"
-    return session
+    n = sum(len(v) for v in session.raw.values())
+    last = max((v[-1][0] for v in session.raw.values() if v), default=0)
+    session.problem += f"; recovered {n} messages (up to log time {last / 1e9:.2f} s)"
+    return session, profile

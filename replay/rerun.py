@@ -1,102 +1,298 @@
-"""Re-run a recorded session's controller and check it reproduces the session bit for bit.
+"""The faithful replay: re-run a session's decision logic and controller and compare everything.
 
-The recorded inputs are the STATE frames the host answered (``answered`` in ``/state``)
-and the host's timing decisions (``degraded`` and ``stand`` in ``/timing``, and
-``ctrl_seq``, the sequence number the controller was given: across a reconnection the
-device restarts ``sample_seq`` while the controller's time goes on); the configuration is
-in the session metadata (robot description, WCI, learner flag and seed).  A fresh
-controller fed the same answered states must produce the same commands and observations,
-over every segment of a session with gaps.
+The recorded inputs (``/state`` batches and the marks of ``/events``: segment starts at the
+exact recorded ns, arming, the operator's Stand and Walk) are fed to a fresh
+:class:`~gateway.loop_core.LoopCore` driving a fresh controller configured as recorded
+(:mod:`replay.engine`).  Every output is compared with the recording:
+
+- the runner's decisions: which STATE of each batch was answered, ``/timing``'s
+  ``ctrl_seq``, ``skipped``, ``degraded`` and ``stand``, the degrade / resume / device-SAFE
+  events, link loss at each ``link_lost`` event, and ``/summary``'s counts;
+- ``/cmd`` (the command sent) and ``/observation``.
+
+The recorded inputs themselves are checked against the raw bytes that were on the wire by
+:mod:`replay.verify` — in a second process when ``jobs`` is 2, while this one re-runs.
+The first divergence of each kind is kept (:class:`~replay.divergence.Divergence`); the
+earliest one decides the exit code.
 """
 
 from __future__ import annotations
 
 import json
-import tomllib
-from dataclasses import dataclass, replace
+import multiprocessing
+from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
-from firmware_proto.messages import LOCKED, DeviceState, State, StateFlags, Valve, ValveMode
-from gateway.controller import Controller
-from gateway.exceptions import GatewayError
-from gateway.robot import load_robot, parse_robot
-from gateway.schemas import valves_to_json
-from replay.exceptions import ReplayMismatchError, SessionFileError
-from replay.reader import Session
+from gateway.schemas import JsonEncoder, valves_to_json
+from replay.divergence import KINDS, Divergence, first_difference
+from replay.engine import REAL, System, TraceRun, iter_run
+from replay.exceptions import ReplayMismatchError, SessionContentError
+from replay.reader import Session, load_session
+from replay.trace import LINK_LOST, RecordedBatch, RunConfig, Trace, trace_from_session
+from replay.verify import WireReport, verify_wire
+
+__all__ = ["ReplayReport", "replay_file", "rerun", "state_from_json"]
+
+from replay.trace import state_from_json  # noqa: E402  (re-exported: the historic home)
 
 
-def state_from_json(d: dict[str, Any]) -> State:
-    """The :class:`~firmware_proto.messages.State` a ``/state`` record was made from."""
-    return State(
-        t_us=d["t_us"], sample_seq=d["sample_seq"], adc=tuple(d["adc"]), di=d["di"],
-        cmd_seq=d["cmd_seq"], cmd_t_us=d["cmd_t_us"],
-        applied=tuple(Valve(ValveMode[v["mode"]], v["duty"]) for v in d["applied"]),
-        state=DeviceState[d["state"]], flags=StateFlags(d["flags"]))
+@dataclass
+class ReplayReport:
+    """What a faithful replay found."""
 
+    steps: int = 0  #: controller steps re-run (answered samples)
+    batches: int = 0
+    recorded_steps: int = 0  #: answered samples in the recording (``/cmd``)
+    divergences: dict[str, Divergence] = field(default_factory=dict)  #: first of each kind
+    counts: dict[str, int] = field(default_factory=lambda: dict.fromkeys(KINDS, 0))
+    wire: WireReport | None = None
+    notes: list[str] = field(default_factory=list)
+    compared: dict[str, bool] = field(default_factory=dict)  #: channel -> was compared
+    unusable: SessionContentError | None = None  #: a message that stopped the replay
+    run: TraceRun | None = None
 
-def controller_for(session: Session) -> Controller:
-    """A fresh controller configured as the recorded one was.
-
-    The robot description is recorded either as TOML text (``robot.description``, by
-    ``fourphase run``) or as its parsed tables (by ``fourphase sim``); the run options
-    under ``run`` or ``sim``.
-    """
-    robot_meta = session.metadata.get("robot", {})
-    try:
-        if "description" in robot_meta:
-            robot = parse_robot(tomllib.loads(robot_meta["description"]))
-        elif "robot" in robot_meta:
-            robot = parse_robot(robot_meta)
-        else:
-            robot = load_robot()
-    except (tomllib.TOMLDecodeError, GatewayError) as exc:
-        raise SessionFileError(f"{session.path}: recorded robot description is unusable: "
-                               f"{exc}") from exc
-    run = session.metadata.get("run") or session.metadata.get("sim") or {}
-    return Controller(robot, wci_ms=run.get("wci_ms"), learn=run.get("learn") or None,
-                      seed=run.get("seed"))
-
-
-@dataclass(frozen=True)
-class RerunReport:
-    steps: int
-    commands_equal: int
-    observations_equal: int
-    first_mismatch: int | None
+    @property
+    def first(self) -> Divergence | None:
+        """The earliest divergence (by log time, then by kind)."""
+        if not self.divergences:
+            return None
+        return min(self.divergences.values(), key=lambda d: (d.log_ns, KINDS.index(d.kind)))
 
     @property
     def exact(self) -> bool:
-        return self.first_mismatch is None and self.steps > 0
+        return not self.divergences and self.steps > 0 and self.unusable is None
+
+    @property
+    def first_mismatch(self) -> int | None:
+        f = self.first
+        return None if f is None else f.step
+
+    def add(self, d: Divergence) -> None:
+        self.counts[d.kind] += 1
+        if d.kind not in self.divergences:
+            self.divergences[d.kind] = d
 
 
-def rerun(session: Session, *, strict: bool = False) -> RerunReport:
-    """Step a fresh controller through the session's answered states and compare."""
-    ctrl = controller_for(session)
-    states = session.answered_states
-    cmds = session.cmds
-    observations = session.observations
-    timing = [m for _, m in session.topic("/timing")]
-    n = min(len(states), len(cmds))
-    equal_cmd = equal_obs = 0
-    first: int | None = None
-    for i in range(n):
-        state = state_from_json(states[i])
-        tm = timing[i] if i < len(timing) else {}
-        ctrl_seq = tm.get("ctrl_seq")
-        if ctrl_seq is not None and ctrl_seq != state.sample_seq:
-            state = replace(state, sample_seq=ctrl_seq)
-        result = ctrl.step(state)
-        locked = bool(tm.get("degraded")) or bool(tm.get("stand"))
-        expected = valves_to_json(LOCKED if locked else result.command)
-        ok_cmd = expected == cmds[i]["valves"]
-        obs = json.loads(json.dumps(result.observation.to_dict()))
-        ok_obs = i >= len(observations) or obs == observations[i]
-        equal_cmd += ok_cmd
-        equal_obs += ok_obs
-        if first is None and not (ok_cmd and ok_obs):
-            first = i
-            if strict:
-                raise ReplayMismatchError(
-                    f"step {i} (sample {states[i]['sample_seq']}): re-run differs from the "
-                    f"recording ({'command' if not ok_cmd else 'observation'})")
-    return RerunReport(n, equal_cmd, equal_obs, first)
+def _seq_of(data: bytes) -> int | None:
+    """``seq`` of a ``/cmd`` record written by the runner's encoder (it comes first)."""
+    if data.startswith(b'{"seq":'):
+        end = data.find(b",", 7)
+        if end > 7:
+            try:
+                return int(data[7:end])
+            except ValueError:
+                return None
+    return None
+
+
+def _loads(data: bytes) -> Any:
+    try:
+        return json.loads(data)
+    except ValueError:
+        return "<not JSON>"
+
+
+class _Outputs:
+    """The recorded outputs, aligned with the answered steps."""
+
+    def __init__(self, session: Session, rep: ReplayReport) -> None:
+        self.cmd = session.raw.get("/cmd", [])
+        self.obs = session.raw.get("/observation", [])
+        self.timing = session.raw.get("/timing", [])
+        rep.compared = {"/cmd": bool(self.cmd), "/observation": bool(self.obs),
+                        "/timing": bool(self.timing)}
+        self.cmd_has_segment = bool(self.cmd) and b'"segment":' in self.cmd[0][1]
+
+
+def rerun(session: Session, *, strict: bool = False, system: System = REAL,
+          config: RunConfig | None = None, trace: Trace | None = None,
+          recorded: list[RecordedBatch] | None = None, keep_run: bool = False,
+          all_divergences: bool = False) -> ReplayReport:
+    """Re-run ``session`` and compare every output; inputs are checked by :func:`replay_file`.
+
+    With ``strict`` the first divergence raises :class:`ReplayMismatchError`.  A message
+    that cannot be used stops the re-run where it is (:attr:`ReplayReport.unusable`).
+    """
+    rep = ReplayReport()
+    try:
+        if trace is None or recorded is None:
+            trace, recorded = trace_from_session(session, config)
+    except SessionContentError as exc:
+        rep.unusable = exc
+        return rep
+    rep.notes.extend(trace.config.notes)
+    out = _Outputs(session, rep)
+    rep.recorded_steps = len(out.cmd)
+    enc = JsonEncoder()
+    run = TraceRun(trace, system)
+    k = 0  # answered steps so far
+    n_cmd, n_obs, n_tim = len(out.cmd), len(out.obs), len(out.timing)
+    cmd_seg = out.cmd_has_segment
+    add = rep.add
+    seen = rep.divergences
+
+    def wanted(kind: str) -> bool:
+        return all_divergences or kind not in seen
+
+    try:
+        for step in iter_run(trace, system, run=run):
+            rb = recorded[step.index]
+            d = step.decision
+            b = step.batch
+            t = b.rx_ns
+            rec_ans = rb.answered
+            ans = d.answer
+            if rec_ans is None:
+                if ans is not None and wanted("decision"):
+                    add(Divergence("decision", k, ans.sample_seq, "/state", "answered",
+                                   None, ans.sample_seq, t,
+                                   "the re-run answered a batch the recording did not"))
+            elif ans is None or ans is not b.states[rec_ans]:
+                if wanted("decision"):
+                    add(Divergence("decision", k, b.states[rec_ans].sample_seq, "/state",
+                                   "answered", b.states[rec_ans].sample_seq,
+                                   None if ans is None else ans.sample_seq, t))
+            if rb.events or d.events:
+                got = [kind for _, kind, _ in d.events]
+                if got != rb.events and wanted("decision"):
+                    add(Divergence("decision", k, None if ans is None else ans.sample_seq,
+                                   "/events", "kind", rb.events, got, t))
+            if ans is None or d.valves is None or d.result is None:
+                continue
+            seg = step.segment
+            if k < n_tim and wanted("decision"):
+                tm = _loads(out.timing[k][1])
+                if isinstance(tm, dict):
+                    for name, value in (("ctrl_seq", d.ctrl_seq), ("skipped", len(d.skipped)),
+                                        ("degraded", d.degraded), ("stand", d.standing)):
+                        if name in tm and tm[name] != value:
+                            add(Divergence("decision", k, ans.sample_seq, "/timing", name,
+                                           tm[name], value, out.timing[k][0]))
+                            break
+            if k < n_cmd and wanted("command"):
+                log_ns, data = out.cmd[k]
+                seq = _seq_of(data)
+                ok = False
+                if seq is not None:
+                    ok = (enc.cmd(seq, ans.sample_seq, d.valves, seg) if cmd_seg else
+                          (f'{{"seq":{seq},"answers":{ans.sample_seq},"valves":'
+                           f'{enc.valves(d.valves)}}}').encode()) == data
+                if not ok:
+                    rec = _loads(data)
+                    exp: dict[str, Any] = {"answers": ans.sample_seq,
+                                           "valves": valves_to_json(d.valves)}
+                    got_rec = ({key: rec.get(key) for key in exp} if isinstance(rec, dict)
+                               else rec)
+                    diff = first_difference(got_rec, exp)
+                    if diff is not None:
+                        add(Divergence("command", k, ans.sample_seq, "/cmd", diff[0],
+                                       diff[1], diff[2], log_ns))
+            if k < n_obs and wanted("observation"):
+                log_ns, data = out.obs[k]
+                if enc.observation(d.result.observation) != data:
+                    rec = _loads(data)
+                    mine = json.loads(enc.observation(d.result.observation))
+                    diff = first_difference(rec, mine)
+                    if diff is not None:
+                        add(Divergence("observation", k, ans.sample_seq, "/observation",
+                                       diff[0], diff[1], diff[2], log_ns))
+            k += 1
+            if strict and seen:
+                break
+    except Exception as exc:  # the re-run itself failed: say where, as a decision
+        add(Divergence("decision", k, None, "(re-run)", "exception", "a step",
+                       f"{type(exc).__name__}: {exc}", run.last_rx_ns or 0))
+    rep.steps = k
+    rep.batches = len(recorded)
+    if keep_run:
+        run.steps = []
+        rep.run = run
+    _after(session, trace, run, rep, k)
+    if strict and rep.first is not None:
+        raise ReplayMismatchError(rep.first.line())
+    return rep
+
+
+def _after(session: Session, trace: Trace, run: TraceRun, rep: ReplayReport, k: int) -> None:
+    """Counts at the end: every recorded answer re-run, link loss, the summary."""
+    if rep.divergences:
+        return
+    if k < rep.recorded_steps and not session.truncated:
+        log_ns = session.raw["/cmd"][k][0]
+        rep.add(Divergence("decision", k, None, "/cmd", "(count)", rep.recorded_steps, k,
+                           log_ns, "the recording answered more samples than the re-run"))
+        return
+    core = run.core
+    if core is None:
+        return
+    for m in run.marks:
+        if m.kind == LINK_LOST and not _lost_by(trace, m.t_ns, core.policy.link_loss_s):
+            rep.add(Divergence("decision", k, None, "/events", "link_lost", True, False,
+                               m.t_ns, "no STATE gap of link_loss_s before this event"))
+            return
+    summary = session.topic("/summary")
+    if summary and isinstance(summary[-1][1], dict) and not session.truncated:
+        s = summary[-1][1]
+        st = core.stats
+        for name in ("answered", "skipped", "degraded", "standing"):
+            if isinstance(s.get(name), int) and s[name] != getattr(st, name):
+                rep.add(Divergence("decision", k, None, "/summary", name, s[name],
+                                   getattr(st, name), summary[-1][0]))
+                return
+
+
+def _lost_by(trace: Trace, t_ns: int, link_loss_s: float) -> bool:
+    """The loop saw no STATE for ``link_loss_s`` before host time ``t_ns``."""
+    last = None
+    for it in trace.items:
+        t = getattr(it, "rx_ns", None)
+        if t is None:
+            t = getattr(it, "t_ns", None)
+            if getattr(it, "kind", "") != "segment":
+                continue
+        if t is not None and t <= t_ns:
+            last = t
+    return last is None or t_ns - last > link_loss_s * 1e9
+
+
+def _verify(path: str) -> WireReport | str:
+    try:
+        return verify_wire(load_session(path))
+    except Exception as exc:  # reported by the parent, which reads the same file
+        return f"{type(exc).__name__}: {exc}"
+
+
+def replay_file(path: str | Path, *, jobs: int = 2, session: Session | None = None,
+                system: System = REAL, keep_run: bool = False,
+                all_divergences: bool = False) -> tuple[Session, ReplayReport]:
+    """Load ``path``, verify its inputs against the wire and re-run it.
+
+    With ``jobs`` 2 the wire check runs in a second process while this one re-runs.
+    Raises :class:`~replay.exceptions.SessionFileError` if the file cannot be read at all.
+    """
+    pool = None
+    future = None
+    if jobs > 1 and session is None:
+        ctx = multiprocessing.get_context("fork")
+        pool = ctx.Pool(1)
+        future = pool.apply_async(_verify, (str(path),))
+    try:
+        if session is None:
+            session = load_session(path)
+        rep = rerun(session, system=system, keep_run=keep_run,
+                    all_divergences=all_divergences)
+        if future is not None:
+            wire = future.get()
+            if isinstance(wire, str):
+                wire = verify_wire(session)
+        else:
+            wire = verify_wire(session)
+    finally:
+        if pool is not None:
+            pool.close()
+            pool.join()
+    rep.wire = wire
+    for d in wire.divergences:
+        rep.add(d)
+    return session, rep

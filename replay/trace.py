@@ -1,0 +1,305 @@
+"""A session's recorded inputs as a *trace*: what the runner's decision logic was fed, in order.
+
+A :class:`Trace` is the sequence the real-time loop (:mod:`gateway.runner`) handed its
+sans-I/O core (:class:`~gateway.loop_core.LoopCore`): batches of STATE frames with the
+host time they were read at, and the marks between them — a segment starting
+(``LoopCore.new_segment`` at the exact recorded ns), the device (re-)armed
+(``LoopCore.hold``), the operator's Stand and Walk, link loss and the stop.  With the
+configuration the session was recorded with (:class:`RunConfig`) it is everything a
+re-run needs; :mod:`replay.engine` runs one, :mod:`replay.perturb` derives perturbed ones.
+
+:func:`trace_from_session` rebuilds it from ``/state`` and ``/events``:
+
+- all STATEs of one loop batch share one log time (the host receive time);
+- STATEs that streamed while a request waited for its answer are recorded too (unanswered)
+  but were never a batch: they are the ones recorded after a segment start, an operator's
+  arm or a device's SAFE, up to the ``armed`` event that follows, and those after ``stop``;
+- ``fourphase sim`` sessions have no events: every STATE is its own batch, armed from the
+  start.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from typing import Any
+
+from firmware_proto.messages import DeviceState, State, StateFlags, Valve, ValveMode
+from gateway.exceptions import GatewayError
+from gateway.loop_core import LoopPolicy
+from gateway.robot import RobotDescription, load_robot, parse_robot
+from replay.exceptions import SessionContentError, SessionFileError
+from replay.reader import Session
+
+__all__ = ["Batch", "Mark", "RecordedBatch", "RunConfig", "Trace", "config_from_session",
+           "state_from_json", "trace_from_session"]
+
+SEGMENT, HOLD, STAND, WALK, LINK_LOST, STOP = ("segment", "hold", "stand", "walk",
+                                               "link_lost", "stop")
+MARK_KINDS = (SEGMENT, HOLD, STAND, WALK, LINK_LOST, STOP)
+
+
+@dataclass(frozen=True, slots=True)
+class Batch:
+    """One batch of STATE frames the loop read at host time ``rx_ns``."""
+
+    rx_ns: int
+    states: tuple[State, ...]
+
+
+@dataclass(frozen=True, slots=True)
+class Mark:
+    """Something the loop core was told between batches (see the module docstring)."""
+
+    t_ns: int
+    kind: str
+    session: int = 0  #: for a segment mark: the session id of that connection
+
+
+Item = Batch | Mark
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """How the recorded controller and loop were configured."""
+
+    robot: RobotDescription
+    robot_text: str | None = None  #: the robot description as recorded (TOML), if it was
+    wci_ms: int | None = None
+    learn: bool | None = None
+    seed: int | None = None
+    policy: LoopPolicy = field(default_factory=LoopPolicy)
+    notes: tuple[str, ...] = ()  #: what had to be assumed (a missing record)
+
+
+@dataclass(frozen=True)
+class Trace:
+    """Batches and marks in the order the loop saw them, and the configuration."""
+
+    items: tuple[Item, ...]
+    config: RunConfig
+
+    @property
+    def batches(self) -> list[Batch]:
+        return [it for it in self.items if isinstance(it, Batch)]
+
+    @property
+    def n_states(self) -> int:
+        return sum(len(it.states) for it in self.items if isinstance(it, Batch))
+
+    def duration_s(self) -> float:
+        times = [it.rx_ns for it in self.items if isinstance(it, Batch)]
+        return (times[-1] - times[0]) / 1e9 if len(times) > 1 else 0.0
+
+
+@dataclass
+class RecordedBatch:
+    """What the recording says the loop did with one batch (for the faithful replay)."""
+
+    index: int  #: position among the trace's batches
+    first_state: int  #: index of its first STATE in ``/state``
+    answered: int | None  #: index within the batch of the answered STATE
+    events: list[str] = field(default_factory=list)  #: kinds recorded at its log time
+
+
+# ---------------------------------------------------------------------- JSON -> State
+_VALVE: dict[str, tuple[Valve, ...]] = {
+    m.name: tuple(Valve(m, d) for d in range(101)) for m in ValveMode}
+_STATES = {s.name: s for s in DeviceState}
+_FLAGS = tuple(StateFlags(i) for i in range(256))
+
+
+def state_from_json(d: dict[str, Any]) -> State:
+    """The :class:`~firmware_proto.messages.State` a ``/state`` record was made from.
+
+    Raises
+    ------
+    KeyError, TypeError, ValueError, IndexError
+        A field is missing or has a value no STATE can have.
+    """
+    table = _VALVE
+    applied = tuple([table[v["mode"]][v["duty"]] for v in d["applied"]])
+    adc = tuple(d["adc"])
+    if len(adc) != 16 or len(applied) != 16:
+        raise ValueError(f"{len(adc)} A/D values and {len(applied)} valves, expected 16 each")
+    flags = d["flags"]
+    return State(d["t_us"], d["sample_seq"], adc, d["di"], d["cmd_seq"], d["cmd_t_us"],
+                 applied, _STATES[d["state"]], _FLAGS[flags] if 0 <= flags < 256
+                 else StateFlags(flags))
+
+
+def _bad_state(session: Session, i: int, d: Any, exc: Exception) -> SessionContentError:
+    if isinstance(exc, KeyError):
+        what = f"lacks the field {exc.args[0]!r}" if isinstance(d, dict) else "is not an object"
+    else:
+        what = f"has a value no STATE can have ({type(exc).__name__}: {exc})"
+    return SessionContentError(
+        f"{session.path}: /state message {i} {what}; the {i} /state messages before it "
+        f"(of {session.count('/state')}) are usable", "/state", i, i)
+
+
+# ---------------------------------------------------------------------- configuration
+def config_from_session(session: Session) -> RunConfig:
+    """The controller and loop configuration the session was recorded with."""
+    notes: list[str] = []
+    robot_meta = session.metadata.get("robot", {})
+    text: str | None = None
+    try:
+        if isinstance(robot_meta.get("description"), str):
+            text = robot_meta["description"]
+            robot = parse_robot(tomllib.loads(text))
+        elif "robot" in robot_meta:
+            robot = parse_robot(robot_meta)
+        elif "robot.toml" in session.attachments:
+            text = session.attachments["robot.toml"].decode("utf-8")
+            robot = parse_robot(tomllib.loads(text))
+        else:
+            robot = load_robot()
+            notes.append("no robot description recorded: the packaged one is assumed")
+    except (tomllib.TOMLDecodeError, GatewayError, UnicodeDecodeError) as exc:
+        raise SessionFileError(f"{session.path}: the recorded robot description is unusable: "
+                               f"{exc}") from exc
+    run = session.metadata.get("run") or session.metadata.get("sim") or {}
+    if not run:
+        notes.append("no run options recorded: the robot's WCI and learner settings assumed")
+    runner = session.metadata.get("runner", {})
+    device = session.metadata.get("device_config", {})
+    try:
+        policy = LoopPolicy(
+            miss_window=int(runner.get("miss_window", 50)),
+            miss_budget=int(runner.get("miss_budget", 10)),
+            link_loss_s=float(runner.get("link_loss_s", 0.5)),
+            rate_hz=int(device.get("rate_hz", robot.tick_hz)))
+    except (TypeError, ValueError) as exc:
+        raise SessionFileError(f"{session.path}: the recorded loop settings are unusable: "
+                               f"{exc}") from exc
+
+    def opt(name: str) -> Any:
+        v = run.get(name)
+        return v if isinstance(v, int | bool) and not (name == "learn" and not v) else None
+
+    return RunConfig(robot, text, opt("wci_ms"), True if run.get("learn") else None,
+                     opt("seed"), policy, tuple(notes))
+
+
+# ---------------------------------------------------------------------- the trace
+def _events(session: Session) -> list[tuple[int, str, dict[str, Any]]]:
+    out = []
+    for t, e in session.events():
+        kind = e.get("kind")
+        data = e.get("data")
+        out.append((t, kind if isinstance(kind, str) else "note",
+                    data if isinstance(data, dict) else {}))
+    return out
+
+
+def _side_windows(events: list[tuple[int, str, dict[str, Any]]]) -> list[tuple[int, int]]:
+    """Log-time windows ``(after, upto]`` whose STATEs were recorded outside the loop."""
+    windows = []
+    trigger: int | None = None
+    for t, kind, data in events:
+        if kind in ("segment", "device_safe") or (
+                kind == "operator" and data.get("request") in ("arm", "rearm")):
+            trigger = t
+        elif kind == "armed" and trigger is not None:
+            windows.append((trigger, t))
+            trigger = None
+    return windows
+
+
+def trace_from_session(session: Session, config: RunConfig | None = None
+                       ) -> tuple[Trace, list[RecordedBatch]]:
+    """The session's trace and, per batch, what the recording says the loop did with it.
+
+    Raises
+    ------
+    SessionContentError
+        A ``/state`` or ``/events`` message is not valid JSON or lacks a field.
+    """
+    cfg = config or config_from_session(session)
+    events = _events(session)
+    windows = _side_windows(events)
+    stop_t = min((t for t, k, _ in events if k == "stop"), default=None)
+    marks: list[Mark] = []
+    for t, kind, data in events:
+        if kind == "segment":
+            sid = data.get("session")
+            marks.append(Mark(t, SEGMENT, sid if isinstance(sid, int) else 0))
+        elif kind == "armed":
+            marks.append(Mark(t, HOLD))
+        elif kind == "operator" and data.get("request") in ("stand", "walk"):
+            marks.append(Mark(t, STAND if data["request"] == "stand" else WALK))
+        elif kind == "link_lost":
+            marks.append(Mark(t, LINK_LOST))
+        elif kind == "stop":
+            marks.append(Mark(t, STOP))
+    at_events: dict[int, list[str]] = {}
+    for t, kind, _ in events:
+        if kind in ("degraded", "resumed", "device_safe"):
+            at_events.setdefault(t, []).append(kind)
+
+    records = session.topic("/state")
+    batches: list[tuple[Batch, RecordedBatch]] = []
+    wi = 0
+    cur_t: int | None = None
+    cur: list[State] = []
+    answered: int | None = None
+    first = 0
+
+    def close() -> None:
+        if cur_t is not None and cur:
+            rb = RecordedBatch(len(batches), first, answered, at_events.get(cur_t, []))
+            batches.append((Batch(cur_t, tuple(cur)), rb))
+
+    sim = "sim" in session.metadata and not events
+    for i, (t, d) in enumerate(records):
+        try:
+            st = state_from_json(d)
+            ans = d.get("answered", True)
+        except (KeyError, TypeError, ValueError, IndexError, AttributeError) as exc:
+            raise _bad_state(session, i, d, exc) from None
+        if stop_t is not None and t >= stop_t:
+            continue
+        while wi < len(windows) and t > windows[wi][1]:
+            wi += 1
+        if wi < len(windows) and windows[wi][0] < t <= windows[wi][1]:
+            continue
+        if t != cur_t or sim:
+            close()
+            cur_t, cur, answered, first = t, [], None, i
+        if ans is True:
+            answered = len(cur)
+        cur.append(st)
+    close()
+
+    items: list[Item] = []
+    if not any(m.kind == SEGMENT for m in marks):
+        # no segment recorded (``fourphase sim``, or /events lost): one, armed from the start
+        t0 = batches[0][0].rx_ns - 1 if batches else 0
+        marks = [Mark(t0, SEGMENT, 1), Mark(t0, HOLD), *marks]
+    mi = 0
+    marks.sort(key=lambda m: m.t_ns)
+    for b, _ in batches:
+        while mi < len(marks) and marks[mi].t_ns <= b.rx_ns:
+            items.append(marks[mi])
+            mi += 1
+        items.append(b)
+    items.extend(marks[mi:])
+    return Trace(tuple(items), cfg), [rb for _, rb in batches]
+
+
+def iter_segments(trace: Trace) -> Iterator[tuple[int, list[Item]]]:
+    """The trace's items grouped by segment (items before the first segment mark: -1)."""
+    seg = -1
+    cur: list[Item] = []
+    for it in trace.items:
+        if isinstance(it, Mark) and it.kind == SEGMENT:
+            if cur:
+                yield seg, cur
+            seg += 1
+            cur = [it]
+        else:
+            cur.append(it)
+    if cur:
+        yield seg, cur

@@ -1,0 +1,95 @@
+"""The one place where raw link bytes become typed messages (``/link/rx``, ``/link/tx``).
+
+Everything in :mod:`replay` that looks at the bytes that were on the wire goes through
+:func:`rx_states` and :func:`tx_cmds`, so a change of the wire format (issue 16: a compact
+STATE negotiated in CONFIG and expanded on the host) is adapted here alone.  Today the
+bytes are decoded with :class:`firmware_proto.FrameDecoder` and every STATE is a full
+:class:`~firmware_proto.messages.State` on the wire.
+
+It also encodes the other way (:func:`encode_states`, :func:`encode_cmd`), for sessions
+written from traces (``fourphase check``'s shrunk failures).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
+
+from firmware_proto import DecoderCounters, FrameDecoder, encode
+from firmware_proto.messages import Cmd, State
+
+__all__ = ["WireCmd", "WireState", "encode_cmd", "encode_states", "rx_states", "tx_cmds"]
+
+
+@dataclass(frozen=True, slots=True)
+class WireState:
+    """One STATE frame decoded from ``/link/rx``: its header session and the sample."""
+
+    session: int
+    state: State
+    log_ns: int  #: log time of the chunk whose bytes completed the frame
+
+
+@dataclass(frozen=True, slots=True)
+class WireCmd:
+    """One CMD frame decoded from ``/link/tx``: its header session and seq and the command."""
+
+    session: int
+    seq: int
+    cmd: Cmd
+    log_ns: int
+
+
+def rx_states(chunks: Iterable[tuple[int, bytes]], restarts: Iterable[int] = (),
+              counters: list[DecoderCounters] | None = None) -> Iterator[WireState]:
+    """The STATE frames in the device's byte stream, in the order they were received.
+
+    Parameters
+    ----------
+    chunks
+        ``(log_ns, bytes)`` of ``/link/rx`` in recording order (chunks as read).
+    restarts
+        Log times at which the host opened a new link (a new decoder): every chunk
+        recorded after one of them is decoded afresh, as the runner did.
+    counters
+        If given, the decoder counters of each link are appended to it (what was dropped).
+    """
+    marks = sorted(restarts)
+    k = 0
+    dec = FrameDecoder()
+    for log_ns, data in chunks:
+        if k < len(marks) and log_ns > marks[k]:
+            while k < len(marks) and log_ns > marks[k]:
+                k += 1
+            if counters is not None:
+                counters.append(dec.counters)
+            dec = FrameDecoder()
+        for frame in dec.feed(data):
+            if type(frame.msg) is State:
+                yield WireState(frame.session, frame.msg, log_ns)
+    if counters is not None:
+        counters.append(dec.counters)
+
+
+def tx_cmds(frames: Iterable[tuple[int, bytes]]) -> Iterator[WireCmd]:
+    """The CMD frames the host wrote (``/link/tx``: one whole frame per message)."""
+    dec = FrameDecoder()
+    for log_ns, data in frames:
+        for frame in dec.feed(data):
+            if type(frame.msg) is Cmd:
+                yield WireCmd(frame.session, frame.seq, frame.msg, log_ns)
+
+
+def encode_states(states: Iterable[State], session: int, first_seq: int = 0) -> tuple[bytes, int]:
+    """The device's frames for ``states`` (one chunk) and the next header seq."""
+    out = bytearray()
+    seq = first_seq
+    for st in states:
+        out += encode(st, session, seq & 0xFFFF)
+        seq += 1
+    return bytes(out), seq
+
+
+def encode_cmd(cmd: Cmd, session: int, seq: int) -> bytes:
+    """The host's frame for ``cmd`` as the link writes it (a leading delimiter)."""
+    return b"\x00" + encode(cmd, session, seq & 0xFFFF)
