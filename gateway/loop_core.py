@@ -19,6 +19,9 @@ The rules (``firmware_proto/spec.md`` 6 and ``docs/safety.md``):
   until a whole window is clean again.
 - **Stand on request.** The operator's Stop (:attr:`LoopCore.standing`) commands LOCK too.
   In both cases the controller is still stepped, so its time keeps up with the robot's.
+- **Never an old sample.** A STATE whose ``sample_seq`` is not newer than the last one
+  answered in this segment (a duplicated or reordered frame) is not answered, and counted
+  in :attr:`LoopStats.stale`: the controller's time only moves forward.
 - **Link loss.** No STATE of this session for ``link_loss_s`` of host time.
 - **One controller time across reconnects.** A new HELLO restarts ``sample_seq`` at 0, but
   the controller must see time move forward: each segment maps the device's ``sample_seq``
@@ -85,6 +88,7 @@ class LoopStats:
     late: int = 0  #: samples the device flagged LATE
     degraded: int = 0  #: answered samples commanded LOCK by the miss budget
     standing: int = 0  #: answered samples commanded LOCK by the operator's Stop
+    stale: int = 0  #: answerable samples not newer than the last answered one (not answered)
     latencies_us: list[int] = field(default_factory=list)  #: device-measured STATE -> CMD
 
 
@@ -131,6 +135,7 @@ class LoopCore:
         self._degraded = False
         self._armed_seen = False
         self._last_seq: int | None = None
+        self._last_answered: int | None = None  # sample_seq last answered in this segment
         self._last_rx_ns: int | None = None
         self._pending: dict[int, int] = {}  # our CMD seq -> t_us of the STATE it answered
         self._ctrl_base: int | None = None  # ctrl_seq = base + sample_seq in this segment
@@ -150,6 +155,7 @@ class LoopCore:
         self._degraded = False
         self._armed_seen = False
         self._last_seq = None
+        self._last_answered = None
         self._last_rx_ns = now_ns
         self._pending.clear()
         self._ctrl_base = None
@@ -229,6 +235,13 @@ class LoopCore:
             events.append(("error", "device_safe", f"{stop}; stopping"))
             return Decision(unanswered=tuple(live + unanswered), events=tuple(events),
                             stop=stop)
+        last = self._last_answered
+        if live and last is not None:
+            fresh = [st for st in live if 0 < (st.sample_seq - last) % _SEQ_MOD < _SEQ_MOD // 2]
+            if len(fresh) < len(live):
+                s.stale += len(live) - len(fresh)
+                unanswered.extend(st for st in live if not any(st is f for f in fresh))
+                live = fresh
         if not live:
             return Decision(unanswered=tuple(unanswered))
         newest = live[-1]
@@ -249,6 +262,7 @@ class LoopCore:
         ctrl_state = (newest if ctrl_seq == newest.sample_seq
                       else replace(newest, sample_seq=ctrl_seq))
         result = self.controller.step(ctrl_state)
+        self._last_answered = newest.sample_seq
         self._last_ctrl = ctrl_seq
         self._last_ctrl_rx_ns = rx_ns
         override = self._degraded or self.standing

@@ -1,4 +1,12 @@
-"""``fourphase replay FILE``: read a session back, re-run it bit-exactly, plot it."""
+"""``fourphase replay FILE``: check a session's inputs against the wire, re-run it, compare, plot.
+
+Exit codes: 0 a faithful replay (every input equal to the wire's bytes, every decision,
+command and observation reproduced bit for bit); 2 the file cannot be used (or only part
+of it: the message says what is wrong and how much was usable); 3 an input differs from
+the wire; 4 a decision of the runner differs; 5 a command; 6 an observation (the earliest
+divergence decides); 7 ``--strict`` and the session was recorded by another code version
+or robot description; 8 a session written by ``fourphase check`` whose property still fails.
+"""
 
 from __future__ import annotations
 
@@ -9,55 +17,121 @@ from typing import Any
 
 import numpy as np
 
+from replay.divergence import EXIT_BAD_FILE, EXIT_OK, EXIT_PROPERTY, EXIT_VERSION, KINDS
 from replay.exceptions import ReplayError
 from replay.plots import behaviour_plot
-from replay.reader import load_session
-from replay.rerun import rerun
+from replay.reader import Session, load_session
+from replay.rerun import ReplayReport, replay_file
+from replay.trace import config_from_session
+from replay.versions import provenance
 
 
 def register(sub: Any) -> None:
-    p = sub.add_parser("replay", help="read an MCAP session back, re-run and verify it, plot it",
-                       description=__doc__)
+    p = sub.add_parser("replay", help="check a session against the wire, re-run it, compare, plot",
+                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("file", type=Path, help="session .mcap file")
     p.add_argument("--plot", type=Path, default=None, help="write the behaviour plot here (.png)")
     p.add_argument("--no-rerun", action="store_true", help="only read and summarise")
+    p.add_argument("--strict", action="store_true",
+                   help="refuse a session recorded by another code version or robot description")
+    p.add_argument("--jobs", type=int, choices=(1, 2), default=2,
+                   help="2: check the inputs against the wire in a second process (default)")
     p.set_defaults(func=main)
+
+
+def _err(text: str) -> None:
+    print(f"fourphase replay: {text}", file=sys.stderr)
 
 
 def main(args: argparse.Namespace) -> int:
     try:
         session = load_session(args.file)
     except ReplayError as exc:
-        print(f"fourphase replay: {exc}", file=sys.stderr)
-        return 2
-    states, cmds = session.states, session.cmds
-    answered = session.answered_states
-    print(f"{session.path}: {len(states)} STATE ({len(answered)} answered), {len(cmds)} CMD, "
-          f"{len(session.observations)} observations, metadata {sorted(session.metadata)}")
+        _err(str(exc))
+        return EXIT_BAD_FILE
+    try:
+        return _main(args, session)
+    except ReplayError as exc:
+        _err(str(exc))
+        return EXIT_BAD_FILE
+
+
+def _main(args: argparse.Namespace, session: Session) -> int:
+    n_state, n_cmd = session.count("/state"), session.count("/cmd")
+    print(f"{session.path}: {session.describe()}")
     if session.truncated:
         print(f"  warning: truncated session: {session.problem}")
-    events = session.topic("/events")
-    for _, e in events[:10]:
-        print(f"  event [{e['level']}] {e['text'][:100]}")
-    code = 0
+    config = config_from_session(session)
+    prov = provenance(session, config)
+    for line in prov:
+        print(f"  {'error' if args.strict else 'note'}: {line}")
+    if prov and args.strict:
+        _err("--strict: not replaying a session recorded by other code or another robot")
+        return EXIT_VERSION
+    code = EXIT_OK
     if not args.no_rerun:
-        try:
-            report = rerun(session)
-        except ReplayError as exc:
-            print(f"fourphase replay: {exc}", file=sys.stderr)
-            return 2
-        verdict = "bit-exact" if report.exact else f"MISMATCH at step {report.first_mismatch}"
-        print(f"  re-run: {report.steps} steps, commands equal {report.commands_equal}, "
-              f"observations equal {report.observations_equal}: {verdict}")
-        code = 0 if report.exact else 1
+        _, rep = replay_file(args.file, jobs=args.jobs, session=session if args.jobs == 1
+                             else None, keep_run=_is_check_session(session))
+        code = _report(rep, n_state, n_cmd)
+        if code == EXIT_OK and _is_check_session(session):
+            code = _recheck(session, rep)
     if args.plot is not None:
         obs = session.observations
         if not obs:
-            print("fourphase replay: no observations to plot", file=sys.stderr)
-            return 2
+            _err("no observations to plot")
+            return EXIT_BAD_FILE
+        answered = session.answered_states
         t0 = answered[0]["t_us"]
         t = np.array([s["t_us"] - t0 for s in answered[: len(obs)]]) / 1e6
         codes = np.array([[leg["code"] for leg in o["legs"]] for o in obs[: len(t)]])
         path = behaviour_plot(t, codes, args.plot, title=str(session.path.name))
         print(f"  behaviour plot: {path}")
     return code
+
+
+def _report(rep: ReplayReport, n_state: int, n_cmd: int) -> int:
+    for note in rep.notes:
+        print(f"  note: {note}")
+    wire = rep.wire
+    if wire is not None:
+        for note in wire.notes:
+            print(f"  note: {note}")
+        if wire.states_checked or wire.cmds_checked:
+            print(f"  inputs: {wire.states_checked} of {n_state} /state checked against "
+                  f"/link/rx, {wire.cmds_checked} of {n_cmd} /cmd against /link/tx")
+    if rep.unusable is not None:
+        _err(f"{rep.unusable} (replay stopped there)")
+        return EXIT_BAD_FILE
+    compared = [c for c, on in rep.compared.items() if on]
+    missing = [c for c, on in rep.compared.items() if not on]
+    print(f"  re-run: {rep.steps} steps over {rep.batches} batches; compared "
+          f"{', '.join(compared) or 'nothing'}" + (f" (not recorded: {', '.join(missing)})"
+                                                   if missing else ""))
+    first = rep.first
+    if first is None:
+        if rep.steps == 0:
+            _err("nothing to re-run: no answered sample in the session")
+            return EXIT_BAD_FILE
+        print("  verdict: bit-exact (inputs as on the wire; decisions, commands and "
+              "observations reproduced)")
+        return EXIT_OK
+    print(f"  FIRST DIVERGENCE: {first.line()}")
+    for kind in KINDS:
+        d = rep.divergences.get(kind)
+        if d is not None and d is not first:
+            print(f"  also: {d.line()}")
+    print(f"  verdict: {first.kind} divergence (exit code {first.exit_code})")
+    return first.exit_code
+
+
+def _is_check_session(session: Session) -> bool:
+    return "check" in session.metadata
+
+
+def _recheck(session: Session, rep: ReplayReport) -> int:
+    """A session written by ``fourphase check``: does its property still fail?"""
+    from replay.check import recheck_session
+
+    verdict = recheck_session(session)
+    print(f"  {verdict.line()}")
+    return EXIT_PROPERTY if verdict.fails else EXIT_OK
