@@ -18,7 +18,9 @@ from typing import Any
 import numpy as np
 
 from replay.divergence import EXIT_BAD_FILE, EXIT_OK, EXIT_PROPERTY, EXIT_VERSION, KINDS
+from replay.engine import REAL
 from replay.exceptions import ReplayError
+from replay.faults import system_named
 from replay.plots import behaviour_plot
 from replay.reader import Session, load_session
 from replay.rerun import ReplayReport, replay_file
@@ -70,8 +72,18 @@ def _main(args: argparse.Namespace, session: Session) -> int:
         return EXIT_VERSION
     code = EXIT_OK
     if not args.no_rerun:
+        system = REAL
+        if _is_check_session(session):
+            try:
+                system = system_named(str(session.metadata["check"].get("system", REAL.name)))
+            except KeyError as exc:
+                _err(str(exc.args[0]))
+                return EXIT_BAD_FILE
+            print(f"  written by fourphase check: property "
+                  f"{session.metadata['check'].get('property')} failed for system {system.name}"
+                  f" ({system.description}); re-run with that system")
         _, rep = replay_file(args.file, jobs=args.jobs, session=session if args.jobs == 1
-                             else None, keep_run=_is_check_session(session))
+                             else None, system=system)
         code = _report(rep, n_state, n_cmd)
         if code == EXIT_OK and _is_check_session(session):
             code = _recheck(session, rep)

@@ -208,9 +208,13 @@ def _side_windows(events: list[tuple[int, str, dict[str, Any]]]) -> list[tuple[i
     return windows
 
 
-def trace_from_session(session: Session, config: RunConfig | None = None
-                       ) -> tuple[Trace, list[RecordedBatch]]:
+def trace_from_session(session: Session, config: RunConfig | None = None, *,
+                       keep_after_stop: bool = False) -> tuple[Trace, list[RecordedBatch]]:
     """The session's trace and, per batch, what the recording says the loop did with it.
+
+    A session written by ``fourphase check`` (metadata ``check``) has no STATEs recorded
+    outside the loop; with ``keep_after_stop`` the batches after its ``stop`` event (the
+    inputs the stopped run did not get to) are kept, and so is the whole trace as drawn.
 
     Raises
     ------
@@ -219,8 +223,12 @@ def trace_from_session(session: Session, config: RunConfig | None = None
     """
     cfg = config or config_from_session(session)
     events = _events(session)
-    windows = _side_windows(events)
+    written = "check" in session.metadata
+    windows = [] if written else _side_windows(events)
     stop_t = min((t for t, k, _ in events if k == "stop"), default=None)
+    if keep_after_stop:
+        stop_t = None
+        events = [(t, k, d) for t, k, d in events if not (written and d.get("by") == "check")]
     marks: list[Mark] = []
     for t, kind, data in events:
         if kind == "segment":
