@@ -14,12 +14,12 @@ from __future__ import annotations
 import random
 from collections import OrderedDict
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from hypothesis import HealthCheck, Phase, find, settings
-from hypothesis.errors import NoSuchExample, Unsatisfiable
+from hypothesis.errors import Flaky, HypothesisException, NoSuchExample, Unsatisfiable
 
 from replay.engine import REAL, System, TraceRun, run_trace
 from replay.exceptions import CheckError
@@ -38,7 +38,7 @@ __all__ = ["Failure", "Recheck", "Verdict", "check_trace", "recheck_session"]
 class Failure:
     """A shrunk example that breaks a property."""
 
-    property: str
+    prop: str
     message: str
     example: Perturbed
     trace: Trace
@@ -51,7 +51,7 @@ class Verdict:
     """One property over one session."""
 
     source: str
-    property: str
+    prop: str
     examples: int
     failure: Failure | None = None
 
@@ -85,6 +85,13 @@ class _Runs:
         return run
 
 
+@dataclass
+class _Search:
+    count: int = 0
+    phase: str = "generate"
+    messages: dict[Perturbed, str] = field(default_factory=dict)
+
+
 def _settings(examples: int) -> settings:
     return settings(max_examples=max(1, examples), database=None, deadline=None,
                     suppress_health_check=list(HealthCheck),
@@ -103,37 +110,45 @@ def check_trace(base: Trace, *, source: str = "", properties: Sequence[Property]
     if not base.batches:
         raise CheckError(f"{source or 'the trace'} has no STATE batch to perturb")
     runs = _Runs(base, system)
-    strategy = perturbed(base, max_ops=max_ops, min_len=min_len, max_len=max_len)
     whole = Perturbed()
     out: list[Verdict] = []
     for prop in properties:
-        count = 0
-        phase = "generate"
-        messages: dict[Perturbed, str] = {}
+        strategy = perturbed(base, max_ops=max_ops, min_len=min_len, max_len=max_len,
+                             focus=prop.exercises)
+        state = _Search()
 
-        def fails(ex: Perturbed, prop: Property = prop) -> bool:
-            nonlocal count
-            count += 1
+        def fails(ex: Perturbed, prop: Property = prop, state: _Search = state) -> bool:
+            state.count += 1
             if progress is not None:
-                progress(prop.name, phase)
+                progress(prop.name, state.phase)
             msg = prop(runs(ex))
             if msg is not None:
-                messages[ex] = msg
+                state.messages[ex] = msg
             return msg is not None
 
+        messages = state.messages
         found: Perturbed | None = whole if fails(whole) else None
         rng = random.Random(f"{seed}:{prop.name}:{source}")
+        flaky = False
         try:  # search (or, when the recording itself fails, shrink it to a short window)
             found = find(strategy, fails, settings=_settings(examples - 1), random=rng)
         except (NoSuchExample, Unsatisfiable):
             pass
+        except (Flaky, HypothesisException, ExceptionGroup):
+            # the property failed but not again on the same example: the system under test
+            # is not deterministic; keep the last failing example as it was
+            flaky = True
+            if messages:
+                found = list(messages)[-1]
         if found is None:
-            out.append(Verdict(source, prop.name, count))
+            out.append(Verdict(source, prop.name, state.count))
             continue
-        phase = "shrink"
+        state.phase = "shrink"
         run = runs(found)
         msg = messages.get(found) or prop(run) or "fails"
-        out.append(Verdict(source, prop.name, count,
+        if flaky:
+            msg += " (not reproducible on the same example: the system is not deterministic)"
+        out.append(Verdict(source, prop.name, state.count,
                            Failure(prop.name, msg, found, run.trace, run)))
     return out
 
@@ -142,7 +157,7 @@ def write_failure(failure: Failure, path: str | Path, *, source: str = "",
                   seed: int = 0) -> Path:
     """Write ``failure`` as a session file (see :mod:`replay.writer`)."""
     failure.session = write_run(path, failure.run, {
-        "property": failure.property, "message": failure.message,
+        "property": failure.prop, "message": failure.message,
         "example": failure.example.describe(), "source": source, "seed": seed})
     return failure.session
 
@@ -151,7 +166,7 @@ def write_failure(failure: Failure, path: str | Path, *, source: str = "",
 class Recheck:
     """A written failure's property, evaluated again on its trace."""
 
-    property: str
+    prop: str
     system: str
     message: str | None
 
@@ -161,9 +176,9 @@ class Recheck:
 
     def line(self) -> str:
         if self.message is None:
-            return (f"check: property {self.property} now holds on this trace "
+            return (f"check: property {self.prop} now holds on this trace "
                     f"(system {self.system})")
-        return f"check: property {self.property} still fails (system {self.system}): " \
+        return f"check: property {self.prop} still fails (system {self.system}): " \
                f"{self.message}"
 
 

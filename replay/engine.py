@@ -22,7 +22,7 @@ from gateway.controller import Controller
 from gateway.loop_core import Decision, LoopCore, LoopPolicy, Stepper
 from replay.trace import HOLD, LINK_LOST, SEGMENT, STAND, STOP, WALK, Batch, Mark, RunConfig, Trace
 
-__all__ = ["REAL", "PROBE_S", "Step", "System", "TraceRun", "iter_run", "run_trace"]
+__all__ = ["PROBE_S", "REAL", "Step", "System", "TraceRun", "iter_run", "run_trace"]
 
 PROBE_S = 0.02  #: the runner's receive timeout: how often an idle loop checks for link loss
 

@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from firmware_proto.messages import State
+from firmware_proto.messages import State, Valve, ValveMode
 from gateway.controller import Controller, StepResult
 from gateway.controller.cpp import CentralPatternProducer
 from gateway.loop_core import Decision, LoopCore, LoopPolicy, Stepper
@@ -104,8 +104,8 @@ class _NoisyController(Controller):
         self._n += 1
         if self._n == self._glitch:
             cmd = list(res.command)
-            cmd[0] = cmd[1]
-            cmd[1] = res.command[0] if res.command[0] != cmd[1] else cmd[2]
+            full = Valve(ValveMode.EXTEND, self.robot.duty.full)
+            cmd[0] = full if cmd[0] != full else Valve(ValveMode.LOCK, 0)
             return StepResult(tuple(cmd), res.observation)
         return res
 

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import random
 from dataclasses import dataclass, replace
+
 from firmware_proto.messages import LOCKED, DeviceState, State, StateFlags
 from replay.trace import HOLD, LINK_LOST, SEGMENT, STAND, STOP, WALK, Batch, Item, Mark, Trace
 

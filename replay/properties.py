@@ -20,6 +20,7 @@ from typing import Any
 from firmware_proto.messages import DeviceState, StateFlags, ValveMode
 from gateway.controller.cpp import PSS_LEG_ORDER, next_pss
 from gateway.robot import LEG_NAMES, LEGAL_PSS, RobotDescription
+from replay import perturb as pt
 from replay.engine import PROBE_S, Step, TraceRun, run_trace
 from replay.trace import HOLD, SEGMENT, Batch, Mark
 
@@ -41,6 +42,8 @@ class Property:
     title: str
     guards: str
     check: Callable[[TraceRun], str | None]
+    #: the perturbations that exercise this rule (a search favours them)
+    exercises: tuple[type[pt.Perturbation], ...] = ()
 
     def __call__(self, run: TraceRun) -> str | None:
         return self.check(run)
@@ -349,7 +352,8 @@ def _outputs(run: TraceRun) -> list[tuple[Any, ...]]:
     for s in run.steps:
         d = s.decision
         obs = None if d.result is None else d.result.observation
-        od = obs.to_dict() if hasattr(obs, "to_dict") else repr(obs)
+        to_dict = getattr(obs, "to_dict", None)
+        od = to_dict() if callable(to_dict) else repr(obs)
         out.append((None if d.answer is None else d.answer.sample_seq, d.valves, od,
                     d.ctrl_seq, d.degraded, d.standing, d.events, d.stop))
     return out
@@ -370,42 +374,49 @@ def check_deterministic(run: TraceRun) -> str | None:
     return None
 
 
+_SWITCHES = (pt.TiltChatter, pt.StuckSwitch, pt.FootContact)
+_SENSORS = (*_SWITCHES, pt.AdcNoise, pt.AdcStuck, pt.AdcSaturated)
+_TIMING = (pt.DropStates, pt.DuplicateState, pt.ReorderStates, pt.LateStates, pt.SeqJump)
+_DEVICE = (pt.DeviceSafe, pt.DeviceStale, pt.ReorderStates, pt.DuplicateState, pt.LateStates)
+
 PROPERTIES: tuple[Property, ...] = (
     Property("one_behaviour_per_leg",
              "one active behaviour per leg per tick, the one the suppression order selects",
              "thesis 5.2.1-5.2.2 (tables 5.2-5.7): IDs 1..32, masks 0/1/3/7/15/31; a "
              "triggered behaviour whose mask holds the active one takes over",
-             check_one_behaviour),
+             check_one_behaviour, _SENSORS),
     Property("protect_wins", "Protect wins whenever it is triggered",
              "thesis 5.2.2 (Protect, T6): the robot losing control overrides every other "
-             "behaviour", check_protect_wins),
+             "behaviour", check_protect_wins, _SWITCHES),
     Property("pss_sequence", "a legal PSS sequence and each leg's phases 0->3->2->1",
              "thesis 4.3 and 5.3: PSS digits LF LB RF RB, initial 0321, each firing moves "
-             "every digit one phase on", check_pss),
+             "every digit one phase on", check_pss, _TIMING),
     Property("wci_in_range", "the WCI is within the learner's actions; the CPP fires at most "
              "once per WCI", "thesis 4.4 and 5.3: WCI = 450 + i*15 ms, i = 1..10; the CPP "
-             "never catches up", check_wci),
+             "never catches up", check_wci, (*_TIMING, pt.DeviceLate)),
     Property("valve_modes_and_duties", "no valve command outside its modes and duties",
              "thesis 3.4-3.5: extend / contract / lock, PWM full (100 %) or half (50 %) duty; "
-             "spec.md 4 valve block", check_valves),
+             "spec.md 4 valve block", check_valves, (*_SENSORS, pt.DeviceSafe)),
     Property("actuates_only_when_armed", "nothing actuates unless the device is ARMED",
              "spec.md 5 and ARCHITECTURE.md principle 4: only an ARMED (or STALE) device is "
-             "commanded; after SAFE nothing moves until re-armed", check_armed),
+             "commanded; after SAFE nothing moves until re-armed", check_armed, _DEVICE),
     Property("stand_on_miss_budget", "Stand within the miss budget after misses",
              "spec.md 6 host rule, docs/safety.md: skipped + LATE samples above the budget "
-             "in the window -> every valve locked", check_miss_budget),
+             "in the window -> every valve locked", check_miss_budget,
+             (pt.DeviceLate, pt.LateStates, pt.DropStates, pt.DeviceStale)),
     Property("safe_stop_on_link_loss", "the safe stop within N ticks of link loss",
              "ARCHITECTURE.md principles 4 and 7: no STATE for link_loss_s -> the one safe "
-             "stop, within link_loss_s plus one read timeout", check_link_loss),
+             "stop, within link_loss_s plus one read timeout", check_link_loss,
+             (pt.LinkLoss, pt.DropStates)),
     Property("learner_q_finite", "the learner's Q values stay finite",
              "thesis 5.3: one-step Sarsa with alpha 0.05, gamma 0.1, rewards +-1 keeps "
-             "|Q| <= 1/(1-gamma)", check_q_finite),
+             "|Q| <= 1/(1-gamma)", check_q_finite, _SENSORS),
     Property("deterministic", "the same trace twice gives the same outputs",
              "ARCHITECTURE.md principle 1: a pure, deterministic step; replay is bit-exact",
-             check_deterministic),
+             check_deterministic, ()),
     Property("loop_never_raises", "no trace makes the loop core or the controller raise",
              "ARCHITECTURE.md principle 7: an exception in the loop is an internal error "
-             "that e-stops the robot", check_never_raises),
+             "that e-stops the robot", check_never_raises, (*_TIMING, pt.DeviceSafe)),
 )
 
 

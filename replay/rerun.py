@@ -34,7 +34,7 @@ from replay.verify import WireReport, verify_wire
 
 __all__ = ["ReplayReport", "replay_file", "rerun", "state_from_json"]
 
-from replay.trace import state_from_json  # noqa: E402  (re-exported: the historic home)
+from replay.trace import state_from_json
 
 
 @dataclass
@@ -148,11 +148,10 @@ def rerun(session: Session, *, strict: bool = False, system: System = REAL,
                     add(Divergence("decision", k, ans.sample_seq, "/state", "answered",
                                    None, ans.sample_seq, t,
                                    "the re-run answered a batch the recording did not"))
-            elif ans is None or ans is not b.states[rec_ans]:
-                if wanted("decision"):
-                    add(Divergence("decision", k, b.states[rec_ans].sample_seq, "/state",
-                                   "answered", b.states[rec_ans].sample_seq,
-                                   None if ans is None else ans.sample_seq, t))
+            elif (ans is None or ans is not b.states[rec_ans]) and wanted("decision"):
+                add(Divergence("decision", k, b.states[rec_ans].sample_seq, "/state",
+                               "answered", b.states[rec_ans].sample_seq,
+                               None if ans is None else ans.sample_seq, t))
             if rb.events or d.events:
                 got = [kind for _, kind, _ in d.events]
                 if got != rb.events and wanted("decision"):

@@ -46,18 +46,30 @@ def perturbation(*, kinds: tuple[type[p.Perturbation], ...] = p.PERTURBATIONS
         p.SeqJump: st.builds(p.SeqJump, _IDX, st.integers(1, (1 << 31) - 2)),
         p.LinkLoss: st.builds(p.LinkLoss, _IDX, st.integers(1, 1500)),
     }
-    return st.one_of([table[k] for k in kinds])
+    # the kind is drawn first and uniformly (``one_of`` would favour some kinds heavily)
+    return st.sampled_from(kinds).flatmap(lambda k: table[k])
 
 
 def perturbed(base: Trace, *, max_ops: int = 4, min_len: int = 20, max_len: int | None = None,
-              kinds: tuple[type[p.Perturbation], ...] = p.PERTURBATIONS
-              ) -> st.SearchStrategy[p.Perturbed]:
-    """A window of ``base`` (``min_len`` .. ``max_len`` batches) with perturbations."""
+              kinds: tuple[type[p.Perturbation], ...] = p.PERTURBATIONS,
+              focus: tuple[type[p.Perturbation], ...] = ()) -> st.SearchStrategy[p.Perturbed]:
+    """A window of ``base`` (``min_len`` .. ``max_len`` batches) with perturbations.
+
+    With ``focus``, up to half of the ``max_ops`` perturbations are drawn from those kinds
+    (the ones that exercise a property's rule) and the rest from ``kinds``: Hypothesis
+    does not draw the kinds evenly, and a rare kind would otherwise go untried for long.
+    """
     n = max(1, len(base.batches))
     hi = n if max_len is None else max(1, min(n, max_len))
     lo = max(1, min(min_len, hi))
-    return st.builds(p.Perturbed, st.integers(0, max(0, n - lo)), st.integers(lo, hi),
-                     st.lists(perturbation(kinds=kinds), max_size=max_ops).map(tuple))
+    if focus and max_ops > 0:
+        k = max(1, max_ops // 2)
+        ops = st.tuples(st.lists(perturbation(kinds=focus), max_size=k),
+                        st.lists(perturbation(kinds=kinds), max_size=max_ops - k)
+                        ).map(lambda ab: (*ab[0], *ab[1]))
+    else:
+        ops = st.lists(perturbation(kinds=kinds), max_size=max_ops).map(tuple)
+    return st.builds(p.Perturbed, st.integers(0, max(0, n - lo)), st.integers(lo, hi), ops)
 
 
 def perturbed_traces(base: Trace, **kw: object) -> st.SearchStrategy[Trace]:
