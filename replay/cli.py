@@ -124,8 +124,10 @@ def _report(rep: ReplayReport, n_state: int, n_cmd: int) -> int:
         if rep.steps == 0:
             _err("nothing to re-run: no answered sample in the session")
             return EXIT_BAD_FILE
-        print("  verdict: bit-exact (inputs as on the wire; decisions, commands and "
-              "observations reproduced)")
+        checked = wire is not None and wire.states_checked > 0
+        print("  verdict: bit-exact (" + ("inputs as on the wire; " if checked else
+                                        "inputs not checked against the wire; ")
+              + "decisions, commands and observations reproduced)")
         return EXIT_OK
     print(f"  FIRST DIVERGENCE: {first.line()}")
     for kind in KINDS:

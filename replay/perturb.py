@@ -449,7 +449,7 @@ def window(trace: Trace, start: int, length: int) -> Trace:
                 standing = it.kind == STAND
     first = items[j0]
     assert isinstance(first, Batch)
-    t0 = first.rx_ns - 1
+    t0 = max(0, first.rx_ns - 1)
     head: list[Item] = [Mark(t0, SEGMENT, session)]
     if held:
         head.append(Mark(t0, HOLD))

@@ -284,7 +284,7 @@ def trace_from_session(session: Session, config: RunConfig | None = None, *,
     items: list[Item] = []
     if not any(m.kind == SEGMENT for m in marks):
         # no segment recorded (``fourphase sim``, or /events lost): one, armed from the start
-        t0 = batches[0][0].rx_ns - 1 if batches else 0
+        t0 = max(0, batches[0][0].rx_ns - 1) if batches else 0
         marks = [Mark(t0, SEGMENT, 1), Mark(t0, HOLD), *marks]
     mi = 0
     marks.sort(key=lambda m: m.t_ns)
