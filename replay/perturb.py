@@ -375,7 +375,7 @@ class SeqJump(Perturbation):
         if not flat:
             return items
         i = self.index % len(flat)
-        k = 1 + abs(self.k) % (_SEQ_MOD // 2 - 1)
+        k = abs(self.k) % (_SEQ_MOD // 2 - 1) or 1
         seg_end = len(flat)
         # only within the segment of that sample: a new HELLO restarts sample_seq anyway
         seg_of = _segment_of_items(items)

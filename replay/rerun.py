@@ -29,7 +29,14 @@ from replay.divergence import KINDS, Divergence, first_difference
 from replay.engine import REAL, System, TraceRun, iter_run
 from replay.exceptions import ReplayMismatchError, SessionContentError
 from replay.reader import Session, load_session
-from replay.trace import LINK_LOST, RecordedBatch, RunConfig, Trace, trace_from_session
+from replay.trace import (
+    LINK_LOST,
+    Batch,
+    RecordedBatch,
+    RunConfig,
+    Trace,
+    trace_from_session,
+)
 from replay.verify import WireReport, verify_wire
 
 __all__ = ["ReplayReport", "replay_file", "rerun", "state_from_json"]
@@ -122,6 +129,13 @@ def rerun(session: Session, *, strict: bool = False, system: System = REAL,
         rep.unusable = exc
         return rep
     rep.notes.extend(trace.config.notes)
+    if session.truncated and recorded:
+        # the last batch may have been cut by the truncation: the re-run stops before it
+        last = max(i for i, it in enumerate(trace.items) if isinstance(it, Batch))
+        trace = Trace(trace.items[:last], trace.config)
+        recorded = recorded[:-1]
+        rep.notes.append("the last batch before the truncation is not re-run (it may be "
+                         "incomplete)")
     out = _Outputs(session, rep)
     rep.recorded_steps = len(out.cmd)
     enc = JsonEncoder()

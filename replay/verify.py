@@ -93,6 +93,10 @@ def _check_states(session: Session, ids: list[int], starts: list[int], rep: Wire
     wi = 0
     for i, (log_ns, data) in enumerate(records):
         d = None
+        if wi >= len(wire) and session.truncated:
+            rep.notes.append(f"{len(records) - i} /state messages after the last STATE on "
+                             "/link/rx: cut off by the truncation")
+            return
         if wi >= len(wire):
             rep.divergences.append(Divergence(
                 "input", i, None, "/state", "(whole)", "recorded", "not on the wire", log_ns,
@@ -127,7 +131,10 @@ def _check_states(session: Session, ids: list[int], starts: list[int], rep: Wire
                     return
         rep.states_checked += 1
         wi += 1
-    if wi < len(wire):
+    if wi < len(wire) and session.truncated:
+        rep.notes.append(f"{len(wire) - wi} STATEs on /link/rx after the last /state: cut off "
+                         "by the truncation")
+    elif wi < len(wire):
         w2 = wire[wi]
         rep.divergences.append(Divergence(
             "input", len(records), w2.state.sample_seq, "/state", "(whole)",
@@ -140,6 +147,10 @@ def _check_cmds(session: Session, own: set[int], rep: WireReport, stop_at_first:
     records = session.raw.get("/cmd", [])
     enc = JsonEncoder()
     for i, (log_ns, data) in enumerate(records):
+        if i >= len(wire) and session.truncated:
+            rep.notes.append(f"{len(records) - i} /cmd messages after the last CMD on "
+                             "/link/tx: cut off by the truncation")
+            return
         if i >= len(wire):
             rep.divergences.append(Divergence(
                 "input", i, None, "/cmd", "(whole)", "recorded", "not on the wire", log_ns,
@@ -160,7 +171,10 @@ def _check_cmds(session: Session, own: set[int], rep: WireReport, stop_at_first:
                 if stop_at_first:
                     return
         rep.cmds_checked += 1
-    if len(wire) > len(records):
+    if len(wire) > len(records) and session.truncated:
+        rep.notes.append(f"{len(wire) - len(records)} CMDs on /link/tx after the last /cmd: "
+                         "cut off by the truncation")
+    elif len(wire) > len(records):
         w2 = wire[len(records)]
         rep.divergences.append(Divergence(
             "input", len(records), w2.cmd.answers, "/cmd", "(whole)", "not recorded",

@@ -1,109 +1,152 @@
-"""Replay: sessions read back with the official reader, re-run bit-exactly, plotted."""
+"""The faithful replay: recorded sessions re-run bit for bit, every input checked against the wire."""
 
 from __future__ import annotations
 
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 
-from gateway.recorder import SessionRecorder
-from replay.exceptions import ReplayMismatchError, SessionFileError
+from gateway.cli import main as fourphase
+from replay.divergence import EXIT_CODES
+from replay.exceptions import ReplayMismatchError
 from replay.reader import load_session
-from replay.rerun import rerun
+from replay.rerun import replay_file, rerun
 
-FOURPHASE = [sys.executable, "-m", "gateway.cli"]
-
-
-def _run(*args: str, cwd: Path) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([*FOURPHASE, *args], capture_output=True, text=True, cwd=cwd,
-                          timeout=120, check=False)
+from .sessions import CORPUS, RUN, SIMAVR, SIMS, edit_json, rewrite
 
 
-@pytest.fixture(scope="module")
-def recorded(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    d = tmp_path_factory.mktemp("sessions")
-    out = _run("run", "--port", "hilsim://held", "--duration", "2", "--log", "s.mcap",
-               "--quiet", cwd=d)
-    assert out.returncode == 0, out.stderr
-    assert "session log: s.mcap" in out.stdout
-    assert "walking quality" in out.stdout
-    return d / "s.mcap"
+@pytest.mark.parametrize("path", CORPUS, ids=lambda p: p.name)
+def test_every_corpus_session_replays_bit_exactly(path: Path) -> None:
+    session, rep = replay_file(path, jobs=1)
+    assert rep.first is None, rep.first and rep.first.line()
+    assert rep.steps == session.count("/cmd") > 500
+    assert rep.compared["/cmd"] and rep.compared["/observation"]
 
 
-def test_fourphase_run_records_a_session_that_replays_bit_exactly(recorded: Path) -> None:
-    session = load_session(recorded)
-    assert {"robot", "run", "firmware_caps", "code_version"} <= set(session.metadata)
-    report = rerun(session)
-    # a loaded machine may skip slots, but every answered one must replay
-    assert report.exact and report.steps == len(session.cmds) > 50
+@pytest.mark.parametrize("path", [RUN, SIMAVR], ids=lambda p: p.name)
+def test_a_run_session_has_every_state_and_command_checked_against_the_wire(path: Path) -> None:
+    session, rep = replay_file(path, jobs=2)
+    assert rep.wire is not None and rep.wire.verified
+    assert rep.wire.states_checked == session.count("/state")
+    assert rep.wire.cmds_checked == session.count("/cmd")
+    assert rep.compared["/timing"]
 
 
-def test_a_tampered_command_is_caught_by_the_rerun(recorded: Path, tmp_path: Path) -> None:
-    session = load_session(recorded)
-    session.messages["/cmd"][10][1]["valves"][0]["duty"] ^= 1
+def test_a_sim_session_says_its_inputs_cannot_be_checked_against_the_wire() -> None:
+    _, rep = replay_file(SIMS[0], jobs=1)
+    assert rep.first is None and rep.wire is not None and not rep.wire.verified
+    assert any("/link/rx" in n for n in rep.wire.notes)
+
+
+def test_one_altered_ad_value_in_state_is_an_input_divergence_naming_it(tmp_path: Path,
+                                                                      capsys: pytest.CaptureFixture[str]
+                                                                      ) -> None:
+    bad = rewrite(RUN, tmp_path / "adc.mcap",
+                  edit_json("/state", 200, lambda d: d["adc"].__setitem__(3, d["adc"][3] + 300)))
+    original = load_session(RUN).topic("/state")[200][1]
+    _, rep = replay_file(bad, jobs=1)
+    first = rep.first
+    assert first is not None and first.kind == "input" and first.channel == "/state"
+    assert (first.step, first.field) == (200, "adc[3]")
+    assert (first.recorded, first.other) == (original["adc"][3] + 300, original["adc"][3])
+    assert first.sample_seq == original["sample_seq"]
+    assert fourphase(["replay", str(bad), "--jobs", "1"]) == EXIT_CODES["input"] == 3
+    out = capsys.readouterr().out
+    assert "input divergence at message 200" in out and "/state adc[3]" in out
+
+
+def test_a_command_changed_on_the_wire_and_in_cmd_alike_is_a_command_divergence(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    session = load_session(RUN)
+    k = 300
+    cmd = session.topic("/cmd")[k][1]
+    old = dict(cmd["valves"][0])
+    new_mode = "LOCK" if old["mode"] != "LOCK" else "EXTEND"
+    new = {"mode": new_mode, "duty": 0 if new_mode == "LOCK" else 100}
+    # the frame on /link/tx must say the same, or it is an input divergence instead
+    from firmware_proto import FrameDecoder
+    from firmware_proto.messages import Cmd, Valve, ValveMode
+    from replay.wire import encode_cmd
+
+    tx_index = None
+    n = 0
+    for i, (_, data) in enumerate(session.raw["/link/tx"]):
+        frames = FrameDecoder().feed(data)
+        if frames and isinstance(frames[0].msg, Cmd):
+            if n == k:
+                tx_index, frame = i, frames[0]
+                break
+            n += 1
+    assert tx_index is not None
+    valves = (Valve(ValveMode[new_mode], new["duty"]), *frame.msg.valves[1:])
+    raw = encode_cmd(Cmd(frame.msg.answers, valves), frame.session, frame.seq)
+
+    def change(topic: str, i: int, data: bytes) -> bytes | None:
+        if topic == "/link/tx" and i == tx_index:
+            return raw
+        return edit_json("/cmd", k, lambda d: d["valves"].__setitem__(0, new))(topic, i, data)
+
+    bad = rewrite(RUN, tmp_path / "cmd.mcap", change)
+    _, rep = replay_file(bad, jobs=1)
+    first = rep.first
+    assert first is not None and first.kind == "command", first and first.line()
+    assert (first.step, first.channel, first.field) == (k, "/cmd", "valves[0].mode")
+    assert (first.recorded, first.other) == (new_mode, old["mode"])
+    assert fourphase(["replay", str(bad), "--jobs", "1"]) == 5
+    assert "command divergence at step 300" in capsys.readouterr().out
+
+
+def test_an_altered_observation_is_an_observation_divergence_with_its_field_path(
+        tmp_path: Path) -> None:
+    bad = rewrite(RUN, tmp_path / "obs.mcap", edit_json(
+        "/observation", 123, lambda d: d["legs"][2].__setitem__("behaviour", "Protect")))
+    _, rep = replay_file(bad, jobs=1)
+    first = rep.first
+    assert first is not None and first.kind == "observation"
+    assert (first.step, first.field, first.recorded) == (123, "legs[2].behaviour", "Protect")
+    assert first.exit_code == 6
+
+
+def test_a_decision_the_runner_did_not_make_is_a_decision_divergence(tmp_path: Path) -> None:
+    bad = rewrite(RUN, tmp_path / "timing.mcap", edit_json(
+        "/timing", 50, lambda d: d.__setitem__("degraded", not d["degraded"])))
+    _, rep = replay_file(bad, jobs=1)
+    first = rep.first
+    assert first is not None and first.kind == "decision" and first.exit_code == 4
+    assert (first.step, first.channel, first.field) == (50, "/timing", "degraded")
+
+
+def test_a_strict_rerun_raises_at_the_first_divergence(tmp_path: Path) -> None:
+    bad = rewrite(RUN, tmp_path / "o.mcap", edit_json(
+        "/observation", 10, lambda d: d.__setitem__("wci_ms", 1)))
     with pytest.raises(ReplayMismatchError, match="step 10"):
-        rerun(session, strict=True)
-    assert rerun(session).first_mismatch == 10
+        rerun(load_session(bad), strict=True)
 
 
-def test_fourphase_replay_verifies_and_plots(recorded: Path, tmp_path: Path) -> None:
-    png = tmp_path / "b.png"
-    out = _run("replay", str(recorded), "--plot", str(png), cwd=tmp_path)
-    assert out.returncode == 0, out.stderr
-    assert "bit-exact" in out.stdout
-    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+def test_another_code_version_is_named_and_strict_makes_it_an_error(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    def meta(name: str, rec: dict[str, str]) -> dict[str, str]:
+        if name == "code_version":
+            rec["version"] = "0.0.1+gdeadbee"
+        return rec
+
+    old = rewrite(RUN, tmp_path / "old.mcap", metadata=meta)
+    assert fourphase(["replay", str(old), "--jobs", "1"]) == 0
+    assert "recorded by fourphase 0.0.1+gdeadbee; running" in capsys.readouterr().out
+    assert fourphase(["replay", str(old), "--strict"]) == 7
+    captured = capsys.readouterr()
+    assert "0.0.1+gdeadbee" in captured.out and "--strict" in captured.err
 
 
-def test_a_file_that_is_not_mcap_is_refused_clearly(tmp_path: Path) -> None:
-    bad = tmp_path / "x.mcap"
-    bad.write_text("hello")
-    with pytest.raises(SessionFileError, match="not an MCAP file"):
-        load_session(bad)
-    out = _run("replay", str(bad), cwd=tmp_path)
-    assert out.returncode == 2 and "not an MCAP file" in out.stderr
+def test_another_robot_description_is_named_by_its_differing_keys(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    def meta(name: str, rec: dict[str, str]) -> dict[str, str]:
+        if name == "robot":
+            rec["description"] = rec["description"].replace("wci_ms = 500", "wci_ms = 520")
+        return rec
 
-
-def test_an_mcap_file_without_fourphase_channels_is_refused(tmp_path: Path) -> None:
-    from mcap.writer import Writer
-
-    path = tmp_path / "other.mcap"
-    with open(path, "wb") as f:
-        w = Writer(f)
-        w.start(profile="other")
-        w.finish()
-    with pytest.raises(SessionFileError, match="not a fourphase session"):
-        load_session(path)
-
-
-def test_the_main_job_rejects_a_bad_port_with_exit_code_2(tmp_path: Path) -> None:
-    out = _run("run", "--port", "/dev/ttyNOPE9", "--duration", "1", "--log", "none",
-               cwd=tmp_path)
-    assert out.returncode == 2
-    assert "cannot open device '/dev/ttyNOPE9'" in out.stderr
-
-
-def test_the_main_job_rejects_a_bad_robot_file(tmp_path: Path) -> None:
-    bad = tmp_path / "robot.toml"
-    bad.write_text("[robot]\nname = 'x'\nbogus = 1\n")
-    out = _run("run", "--robot", str(bad), "--duration", "1", "--log", "none", cwd=tmp_path)
-    assert out.returncode == 2 and "robot" in out.stderr
-
-
-def test_a_session_written_by_hand_replays_against_its_metadata(tmp_path: Path) -> None:
-    path = tmp_path / "empty.mcap"
-    with SessionRecorder(path) as rec:
-        rec.write("/state", 0, {"sample_seq": 0, "answered": False})
-    session = load_session(path)
-    assert rerun(session).steps == 0
-
-
-def test_a_learning_sim_session_on_a_slope_replays_bit_exactly(tmp_path: Path) -> None:
-    out = _run("sim", "--terrain", "slope:2.5", "--duration", "8", "--learn", "--seed", "5",
-               "--log", "learn.mcap", cwd=tmp_path)
-    assert out.returncode == 0, out.stderr
-    session = load_session(tmp_path / "learn.mcap")
-    assert session.metadata["sim"]["learn"] is True
-    report = rerun(session)
-    assert report.exact and report.steps == 1600
+    other = rewrite(RUN, tmp_path / "robot.mcap", metadata=meta)
+    code = fourphase(["replay", str(other), "--jobs", "1"])
+    out = capsys.readouterr().out
+    assert "cpp.wci_ms: 520 -> 500" in out
+    assert code == 6  # the recorded outputs came from WCI 500: the re-run with 520 differs

@@ -1,0 +1,152 @@
+"""Every file that cannot be (wholly) replayed gets a clear message, never a traceback."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from gateway.cli import main as fourphase
+from gateway.recorder import SessionRecorder
+from replay.exceptions import SessionContentError, SessionFileError
+from replay.reader import MCAP_MAGIC, load_session
+
+from .sessions import RUN, edit_json, rewrite
+
+
+def replay(path: Path, capsys: pytest.CaptureFixture[str], *extra: str) -> tuple[int, str]:
+    code = fourphase(["replay", str(path), "--jobs", "1", *extra])
+    out = capsys.readouterr()
+    text = out.out + out.err
+    assert "Traceback" not in text
+    return code, text
+
+
+def test_a_missing_file_is_named(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    code, text = replay(tmp_path / "nope.mcap", capsys)
+    assert code == 2 and "cannot read session" in text and "nope.mcap" in text
+
+
+def test_a_directory_is_not_a_session(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    code, text = replay(tmp_path, capsys)
+    assert code == 2 and "is a directory" in text
+
+
+def test_an_empty_file_says_nothing_was_recorded(tmp_path: Path,
+                                                 capsys: pytest.CaptureFixture[str]) -> None:
+    (tmp_path / "e.mcap").write_bytes(b"")
+    code, text = replay(tmp_path / "e.mcap", capsys)
+    assert code == 2 and "is empty (0 bytes)" in text
+
+
+def test_a_file_of_only_the_magic_says_so(tmp_path: Path,
+                                          capsys: pytest.CaptureFixture[str]) -> None:
+    (tmp_path / "m.mcap").write_bytes(MCAP_MAGIC)
+    code, text = replay(tmp_path / "m.mcap", capsys)
+    assert code == 2 and "holds only the MCAP magic (8 bytes)" in text
+
+
+def test_another_kind_of_file_is_refused(tmp_path: Path,
+                                         capsys: pytest.CaptureFixture[str]) -> None:
+    (tmp_path / "x.mcap").write_text("hello, I am a text file\n")
+    code, text = replay(tmp_path / "x.mcap", capsys)
+    assert code == 2 and "is not an MCAP file" in text
+
+
+def test_an_mcap_file_of_another_profile_is_refused(tmp_path: Path) -> None:
+    from mcap.writer import Writer
+
+    path = tmp_path / "other.mcap"
+    with open(path, "wb") as f:
+        w = Writer(f)
+        w.start(profile="ros2")
+        w.finish()
+    with pytest.raises(SessionFileError, match="not a fourphase session"):
+        load_session(path)
+
+
+def test_a_session_without_state_names_what_it_holds(tmp_path: Path,
+                                                     capsys: pytest.CaptureFixture[str]) -> None:
+    bad = rewrite(RUN, tmp_path / "nostate.mcap",
+                  lambda topic, i, data: None if topic == "/state" else data)
+    code, text = replay(bad, capsys)
+    assert code == 2 and "holds no /state channel" in text and "/cmd" in text
+
+
+@pytest.mark.parametrize("fraction", [0.05, 0.5, 0.97])
+def test_a_truncated_session_replays_what_was_flushed_and_says_how_much(
+        tmp_path: Path, fraction: float, capsys: pytest.CaptureFixture[str]) -> None:
+    data = RUN.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: int(len(data) * fraction)])
+    try:
+        session = load_session(cut)
+    except SessionFileError as exc:  # cut before the first /state chunk: nothing to replay
+        assert "no /state" in str(exc) and "recovered" in str(exc)
+        code, text = replay(cut, capsys)
+        assert code == 2
+        return
+    assert session.truncated and "recovered" in session.problem
+    code, text = replay(cut, capsys)
+    assert "truncated session" in text and "recovered" in text
+    assert code == 0, text  # what is there replays bit-exactly
+
+
+def test_one_state_message_of_bad_json_is_named_with_how_many_were_usable(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    bad = rewrite(RUN, tmp_path / "json.mcap",
+                  lambda topic, i, data: data[:-7] if (topic, i) == ("/state", 42) else data)
+    with pytest.raises(SessionContentError, match="/state message 42") as exc:
+        load_session(bad).topic("/state")
+    assert exc.value.usable == 42
+    code, text = replay(bad, capsys)
+    assert code == 2
+    assert "/state message 42" in text and "not valid JSON" in text
+    assert "the 42 /state messages before it are usable" in text
+
+
+def test_a_state_message_missing_a_field_names_the_field(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    bad = rewrite(RUN, tmp_path / "field.mcap", edit_json("/state", 7, lambda d: d.pop("t_us")))
+    code, text = replay(bad, capsys)
+    assert code == 2
+    assert "/state message 7 lacks the field 't_us'" in text
+    assert "the 7 /state messages before it" in text
+
+
+def test_a_state_of_an_impossible_value_is_refused_clearly(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    bad = rewrite(RUN, tmp_path / "value.mcap",
+                  edit_json("/state", 3, lambda d: d.__setitem__("state", "EXPLODED")))
+    code, text = replay(bad, capsys)
+    assert code == 2 and "/state message 3" in text
+
+
+def test_a_corrupt_frame_on_the_wire_is_an_input_divergence_not_a_crash(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    def flip(topic: str, i: int, data: bytes) -> bytes:
+        if topic == "/link/rx" and i == 100:
+            return data[:20] + bytes([data[20] ^ 0x55]) + data[21:]
+        return data
+
+    bad = rewrite(RUN, tmp_path / "frame.mcap", flip)
+    code, text = replay(bad, capsys)
+    assert code == 3 and "input divergence" in text and "/state" in text
+
+
+def test_a_hand_written_session_without_answers_has_nothing_to_rerun(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    path = tmp_path / "hand.mcap"
+    with SessionRecorder(path) as rec:
+        rec.write("/state", 0, {"sample_seq": 0, "answered": False})
+    code, text = replay(path, capsys)
+    assert code == 2 and "lacks the field" in text
+
+
+def test_events_that_are_not_objects_are_ignored(tmp_path: Path,
+                                                 capsys: pytest.CaptureFixture[str]) -> None:
+    bad = rewrite(RUN, tmp_path / "ev.mcap", lambda topic, i, data: json.dumps([1, 2]).encode()
+                  if (topic, i) == ("/events", 4) else data)
+    code, _ = replay(bad, capsys)
+    assert code == 0
