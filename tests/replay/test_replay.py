@@ -1,4 +1,4 @@
-"""The faithful replay: recorded sessions re-run bit for bit, every input checked against the wire."""
+"""The faithful replay: sessions re-run bit for bit, every input checked against the wire."""
 
 from __future__ import annotations
 
@@ -38,9 +38,8 @@ def test_a_sim_session_says_its_inputs_cannot_be_checked_against_the_wire() -> N
     assert any("/link/rx" in n for n in rep.wire.notes)
 
 
-def test_one_altered_ad_value_in_state_is_an_input_divergence_naming_it(tmp_path: Path,
-                                                                      capsys: pytest.CaptureFixture[str]
-                                                                      ) -> None:
+def test_one_altered_ad_value_in_state_is_an_input_divergence_naming_it(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     bad = rewrite(RUN, tmp_path / "adc.mcap",
                   edit_json("/state", 200, lambda d: d["adc"].__setitem__(3, d["adc"][3] + 300)))
     original = load_session(RUN).topic("/state")[200][1]

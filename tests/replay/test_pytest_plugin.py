@@ -1,0 +1,51 @@
+"""The pytest plugin: ``pytest --fourphase-sessions DIR`` runs the properties over a folder."""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+from .sessions import SIMS
+
+
+def pytest_run(cwd: Path, *args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider",
+                           "-p", "no:randomly", *args], cwd=cwd, capture_output=True,
+                          text=True, timeout=300, check=False)
+
+
+def test_the_option_collects_one_test_per_property_and_session(tmp_path: Path) -> None:
+    sessions = tmp_path / "sessions"
+    sessions.mkdir()
+    shutil.copy(SIMS[0], sessions / "walk.mcap")
+    out = pytest_run(tmp_path, "--fourphase-sessions", str(sessions),
+                     "--fourphase-examples", "2")
+    assert out.returncode == 0, out.stdout + out.stderr
+    assert "11 passed" in out.stdout
+
+
+def test_a_failing_session_fails_its_test_with_the_shrunk_example(tmp_path: Path) -> None:
+    sessions = tmp_path / "sessions"
+    sessions.mkdir()
+    # a session kept by fourphase check for a faulty system: re-checked unperturbed it fails
+    # for that system, but the plugin checks the real one, which passes: all 11 pass
+    shutil.copy(Path(__file__).parents[1] / "data" / "regressions" / "protect_loses.mcap",
+                sessions / "kept.mcap")
+    (sessions / "broken.mcap").write_bytes(b"not a session")
+    out = pytest_run(tmp_path, "--fourphase-sessions", str(sessions),
+                     "--fourphase-examples", "2", "-k", "protect_wins or one_behaviour")
+    text = out.stdout + out.stderr
+    assert out.returncode == 1, text
+    assert "not an MCAP file" in text and "Traceback" not in text
+    assert "2 passed" in text
+
+
+def test_without_the_option_the_plugin_changes_nothing(tmp_path: Path) -> None:
+    (tmp_path / "test_x.py").write_text("def test_x():\n    assert True\n")
+    shutil.copy(SIMS[0], tmp_path / "walk.mcap")
+    out = pytest_run(tmp_path)
+    assert out.returncode == 0 and "1 passed" in out.stdout
+    helptext = pytest_run(tmp_path, "--help").stdout
+    assert "--fourphase-sessions" in helptext
