@@ -93,6 +93,34 @@ def _seq_of(data: bytes) -> int | None:
     return None
 
 
+def _timing_ok(data: bytes, ctrl_seq: int | None, seg: int, skipped: int, degraded: bool,
+               standing: bool) -> bool:
+    """The runner's ``/timing`` record says these decisions (its encoder's exact text)."""
+    return (f'"ctrl_seq":{ctrl_seq},"segment":{seg},'.encode() in data
+            and (f'"skipped":{skipped},"degraded":{"true" if degraded else "false"},'
+                 f'"stand":{"true" if standing else "false"},').encode() in data)
+
+
+def observation_bytes(obs: Any, enc: JsonEncoder) -> bytes:
+    """The runner's encoding of an observation (``JsonEncoder.observation``), made faster
+    for the fields whose JSON is plain (ints, None, the IW/NIW names)."""
+    legs = getattr(obs, "legs", None)
+    st, act, rew = (getattr(obs, "learner_state", 0), getattr(obs, "learner_action", 0),
+                    getattr(obs, "learner_reward", 0))
+    if (legs is None or not hasattr(obs, "pss") or st not in (None, "IW", "NIW")
+            or type(act) not in (int, type(None)) or type(rew) not in (int, type(None))
+            or type(obs.tick) is not int or type(obs.wci_ms) is not int):
+        return enc.observation(obs)
+    leg_text = ",".join([enc._leg(leg) for leg in legs])
+    q = "null" if obs.q is None else json.dumps([list(r) for r in obs.q], separators=(",", ":"))
+    state = "null" if st is None else f'"{st}"'
+    return (f'{{"tick":{obs.tick},"sample_seq":{obs.sample_seq},"legs":[{leg_text}],'
+            f'"cpp_fired":{"true" if obs.cpp_fired else "false"},"pss":"{obs.pss}",'
+            f'"wci_ms":{obs.wci_ms},"learner_state":{state},'
+            f'"learner_action":{"null" if act is None else act},'
+            f'"learner_reward":{"null" if rew is None else rew},"q":{q}}}').encode()
+
+
 def _loads(data: bytes) -> Any:
     try:
         return json.loads(data)
@@ -174,7 +202,8 @@ def rerun(session: Session, *, strict: bool = False, system: System = REAL,
             if ans is None or d.valves is None or d.result is None:
                 continue
             seg = step.segment
-            if k < n_tim and wanted("decision"):
+            if k < n_tim and wanted("decision") and not _timing_ok(
+                    out.timing[k][1], d.ctrl_seq, seg, len(d.skipped), d.degraded, d.standing):
                 tm = _loads(out.timing[k][1])
                 if isinstance(tm, dict):
                     for name, value in (("ctrl_seq", d.ctrl_seq), ("skipped", len(d.skipped)),
@@ -203,7 +232,7 @@ def rerun(session: Session, *, strict: bool = False, system: System = REAL,
                                        diff[1], diff[2], log_ns))
             if k < n_obs and wanted("observation"):
                 log_ns, data = out.obs[k]
-                if enc.observation(d.result.observation) != data:
+                if observation_bytes(d.result.observation, enc) != data:
                     rec = _loads(data)
                     mine = json.loads(enc.observation(d.result.observation))
                     diff = first_difference(rec, mine)
@@ -240,7 +269,8 @@ def _after(session: Session, trace: Trace, run: TraceRun, rep: ReplayReport, k: 
     if core is None:
         return
     for m in run.marks:
-        if m.kind == LINK_LOST and not _lost_by(trace, m.t_ns, core.policy.link_loss_s):
+        if m.kind == LINK_LOST and m.timeout and not _lost_by(trace, m.t_ns,
+                                                              core.policy.link_loss_s):
             rep.add(Divergence("decision", k, None, "/events", "link_lost", True, False,
                                m.t_ns, "no STATE gap of link_loss_s before this event"))
             return

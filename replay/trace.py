@@ -20,6 +20,7 @@ re-run needs; :mod:`replay.engine` runs one, :mod:`replay.perturb` derives pertu
 
 from __future__ import annotations
 
+import json
 import tomllib
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -55,6 +56,7 @@ class Mark:
     t_ns: int
     kind: str
     session: int = 0  #: for a segment mark: the session id of that connection
+    timeout: bool = False  #: for a link-loss mark: declared for want of STATEs (not a port error)
 
 
 Item = Batch | Mark
@@ -127,6 +129,51 @@ def state_from_json(d: dict[str, Any]) -> State:
     return State(d["t_us"], d["sample_seq"], adc, d["di"], d["cmd_seq"], d["cmd_t_us"],
                  applied, _STATES[d["state"]], _FLAGS[flags] if 0 <= flags < 256
                  else StateFlags(flags))
+
+
+_APPLIED_AT = b',"applied":['
+_STATE_AT = b'],"state":"'
+_APPLIED_CACHE: dict[bytes, tuple[Valve, ...]] = {}
+
+
+def state_from_bytes(data: bytes) -> tuple[State, Any]:
+    """A ``/state`` record's State and ``answered`` flag, from its recorded bytes.
+
+    The runner's encoder writes the valve block the same way every time and it repeats
+    from sample to sample, so it is parsed once per distinct text; the rest is JSON.
+    Anything else falls back to :func:`state_from_json` (and raises as it does).
+    """
+    i = data.find(_APPLIED_AT)
+    j = data.find(_STATE_AT, i) if i > 0 else -1
+    if j < 0:
+        d = json.loads(data)
+        return state_from_json(d), d.get("answered", True) if isinstance(d, dict) else None
+    text = data[i + 11:j + 1]
+    applied = _APPLIED_CACHE.get(text)
+    if applied is None:
+        table = _VALVE
+        applied = tuple([table[v["mode"]][v["duty"]] for v in json.loads(text)])
+        if len(applied) != 16:
+            raise ValueError(f"{len(applied)} valves, expected 16")
+        if len(_APPLIED_CACHE) > 4096:
+            _APPLIED_CACHE.clear()
+        _APPLIED_CACHE[text] = applied
+    d = json.loads(data[:i] + data[j + 1:])
+    adc = tuple(d["adc"])
+    if len(adc) != 16:
+        raise ValueError(f"{len(adc)} A/D values, expected 16")
+    flags = d["flags"]
+    st = State(d["t_us"], d["sample_seq"], adc, d["di"], d["cmd_seq"], d["cmd_t_us"],
+               applied, _STATES[d["state"]], _FLAGS[flags] if 0 <= flags < 256
+               else StateFlags(flags))
+    return st, d.get("answered", True)
+
+
+def _loads_or_none(data: bytes) -> Any:
+    try:
+        return json.loads(data)
+    except ValueError:
+        return None
 
 
 def _bad_state(session: Session, i: int, d: Any, exc: Exception) -> SessionContentError:
@@ -230,6 +277,7 @@ def trace_from_session(session: Session, config: RunConfig | None = None, *,
         stop_t = None
         events = [(t, k, d) for t, k, d in events if not (written and d.get("by") == "check")]
     marks: list[Mark] = []
+    texts = {t: e.get("text", "") for t, e in session.events()}
     for t, kind, data in events:
         if kind == "segment":
             sid = data.get("session")
@@ -239,7 +287,9 @@ def trace_from_session(session: Session, config: RunConfig | None = None, *,
         elif kind == "operator" and data.get("request") in ("stand", "walk"):
             marks.append(Mark(t, STAND if data["request"] == "stand" else WALK))
         elif kind == "link_lost":
-            marks.append(Mark(t, LINK_LOST))
+            text = texts.get(t, "")
+            marks.append(Mark(t, LINK_LOST, timeout=isinstance(text, str)
+                              and "no STATE for" in text))
         elif kind == "stop":
             marks.append(Mark(t, STOP))
     at_events: dict[int, list[str]] = {}
@@ -247,7 +297,7 @@ def trace_from_session(session: Session, config: RunConfig | None = None, *,
         if kind in ("degraded", "resumed", "device_safe"):
             at_events.setdefault(t, []).append(kind)
 
-    records = session.topic("/state")
+    records = session.raw.get("/state", [])
     batches: list[tuple[Batch, RecordedBatch]] = []
     wi = 0
     cur_t: int | None = None
@@ -261,11 +311,16 @@ def trace_from_session(session: Session, config: RunConfig | None = None, *,
             batches.append((Batch(cur_t, tuple(cur)), rb))
 
     sim = "sim" in session.metadata and not events
-    for i, (t, d) in enumerate(records):
+    for i, (t, data) in enumerate(records):
         try:
-            st = state_from_json(d)
-            ans = d.get("answered", True)
+            st, ans = state_from_bytes(data)
         except (KeyError, TypeError, ValueError, IndexError, AttributeError) as exc:
+            d = _loads_or_none(data)
+            if d is None:
+                raise SessionContentError(
+                    f"{session.path}: /state message {i} (log time {t / 1e9:.3f} s) is not "
+                    f"valid JSON; the {i} /state messages before it are usable",
+                    "/state", i, i) from None
             raise _bad_state(session, i, d, exc) from None
         if stop_t is not None and t >= stop_t:
             continue

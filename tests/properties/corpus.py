@@ -20,7 +20,6 @@ from replay.trace import Trace, trace_from_session
 from ..replay.sessions import CORPUS, DATA
 
 EXAMPLES = int(os.environ.get("FOURPHASE_PROPERTY_EXAMPLES", "10"))
-LONG = "FOURPHASE_PROPERTY_EXAMPLES" in os.environ
 
 CI = settings(max_examples=EXAMPLES, deadline=None, database=None,
               suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large,
