@@ -311,11 +311,11 @@ def trace_from_session(session: Session, config: RunConfig | None = None, *,
             batches.append((Batch(cur_t, tuple(cur)), rb))
 
     sim = "sim" in session.metadata and not events
-    for i, (t, data) in enumerate(records):
+    for i, (t, blob) in enumerate(records):
         try:
-            st, ans = state_from_bytes(data)
+            st, ans = state_from_bytes(blob)
         except (KeyError, TypeError, ValueError, IndexError, AttributeError) as exc:
-            d = _loads_or_none(data)
+            d = _loads_or_none(blob)
             if d is None:
                 raise SessionContentError(
                     f"{session.path}: /state message {i} (log time {t / 1e9:.3f} s) is not "
