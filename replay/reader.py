@@ -14,16 +14,18 @@ many before it were usable.  Every way a file can be unusable gives a
 
 from __future__ import annotations
 
+import io
 import json
 import struct
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
-from mcap.records import Attachment, Channel, Header, Message, Metadata
-from mcap.stream_reader import StreamReader
+from mcap.records import Attachment, Channel, Chunk, Header, Message, Metadata
+from mcap.stream_reader import StreamReader, get_chunk_data_stream
 
 from replay.exceptions import SessionContentError, SessionFileError
 
@@ -114,6 +116,56 @@ class Session:
         return ", ".join(parts) if parts else "no messages"
 
 
+def _read_messages(reader: Any, raw: dict[str, list[tuple[int, bytes]]]) -> None:
+    """Every message through the official reader's ``iter_messages`` (file order)."""
+    for _, channel, message in reader.iter_messages(log_time_order=False):
+        lst = raw.get(channel.topic)
+        if lst is None:
+            lst = raw[channel.topic] = []
+        lst.append((message.log_time, message.data))
+
+
+_RECORD = struct.Struct("<BQ")
+_MESSAGE = struct.Struct("<HIQQ")
+_OP_CHANNEL, _OP_MESSAGE = 0x04, 0x05
+
+
+def _read_chunks(f: Any, summary: Any, raw: dict[str, list[tuple[int, bytes]]]) -> None:
+    """The same messages as :func:`_read_messages`, faster.
+
+    The official reader finds the chunks (the summary's chunk index), reads each Chunk
+    record and decompresses it (``Chunk.read``, ``get_chunk_data_stream``); only the
+    message records inside a decompressed chunk are split here, by their fixed layout
+    (opcode u8, length u64, channel u16, sequence u32, log time u64, publish time u64,
+    data) — the official ``breakup_chunk`` does the same one field at a time.
+    ``tests/replay/test_reader.py`` checks both give the same messages on every file of
+    the corpus.
+    """
+    lists: dict[int, list[tuple[int, bytes]]] = {}
+    for cid, ch in summary.channels.items():
+        lists[cid] = raw.setdefault(ch.topic, [])
+    head, msg = _RECORD.unpack_from, _MESSAGE.unpack_from
+    for ci in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
+        f.seek(ci.chunk_start_offset + 1 + 8)
+        chunk = Chunk.read(ReadDataStream(f))
+        stream, n = get_chunk_data_stream(chunk)
+        data = stream.read(n)
+        pos = 0
+        while pos < n:
+            op, length = head(data, pos)
+            pos += 9
+            if op == _OP_MESSAGE:
+                cid, _, log_time, _ = msg(data, pos)
+                lists[cid].append((log_time, data[pos + 22:pos + length]))
+            elif op == _OP_CHANNEL:
+                ch = Channel.read(ReadDataStream(io.BytesIO(data[pos:pos + length])))
+                if ch.id not in lists:
+                    lists[ch.id] = raw.setdefault(ch.topic, [])
+            pos += length
+        if pos != n:
+            raise McapError(f"chunk at {ci.chunk_start_offset}: records overrun its data")
+
+
 def _meta(record: Metadata) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for k, v in record.metadata.items():
@@ -151,12 +203,14 @@ def load_session(path: str | Path) -> Session:
             profile = reader.get_header().profile
             if reader.get_summary() is None:
                 raise McapError("no summary section")
-            raw = session.raw
-            for _, channel, message in reader.iter_messages(log_time_order=False):
-                lst = raw.get(channel.topic)
-                if lst is None:
-                    lst = raw[channel.topic] = []
-                lst.append((message.log_time, message.data))
+            summary = reader.get_summary()
+            assert summary is not None
+            if summary.chunk_indexes:
+                _read_chunks(f, summary, session.raw)
+                for topic in [t for t, v in session.raw.items() if not v]:
+                    del session.raw[topic]
+            else:
+                _read_messages(reader, session.raw)
             for record in reader.iter_metadata():
                 session.metadata[record.name] = _meta(record)
             for att in reader.iter_attachments():

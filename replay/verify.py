@@ -20,7 +20,7 @@ from firmware_proto import DecoderCounters
 from gateway.schemas import JsonEncoder, cmd_to_json, state_to_json
 from replay.divergence import Divergence, first_difference
 from replay.reader import Session
-from replay.wire import WireCmd, WireState, rx_states, tx_cmds
+from replay.wire import WireCmd, WireState, rx_states, tx_cmds, tx_requests
 
 __all__ = ["WireReport", "verify_wire"]
 
@@ -75,6 +75,7 @@ def verify_wire(session: Session, *, stop_at_first: bool = True) -> WireReport:
         _check_states(session, ids, starts, rep, stop_at_first)
     if session.count("/link/tx") and ids:
         _check_cmds(session, set(ids), rep, stop_at_first)
+        _check_requests(session, ids, rep)
     elif session.count("/cmd"):
         rep.notes.append("no raw bytes recorded (/link/tx): the recorded commands cannot be "
                          "checked against the wire")
@@ -140,6 +141,35 @@ def _check_states(session: Session, ids: list[int], starts: list[int], rep: Wire
             "input", len(records), w2.state.sample_seq, "/state", "(whole)",
             "not recorded", "on the wire", w2.log_ns,
             f"{len(wire) - wi} STATEs of this session on /link/rx are not on /state"))
+
+
+def _check_requests(session: Session, ids: list[int], rep: WireReport) -> None:
+    """Each recorded connection (``segment`` event) had its HELLO on the wire, and every
+    ``armed`` event its ARM (the loop core's ``new_segment`` and ``hold`` are inputs too)."""
+    hellos: list[int] = []
+    arms = 0
+    for _, name, sid in tx_requests(session.raw["/link/tx"]):
+        if name == "HELLO":
+            hellos.append(sid)
+        elif name == "ARM":
+            arms += 1
+    it = iter(hellos)
+    for k, sid in enumerate(ids):
+        if not any(h == sid for h in it):
+            t = _segment_times(session)[k]
+            rep.divergences.append(Divergence(
+                "input", k, None, "/events", "segment.session", sid, "no HELLO on /link/tx",
+                t, "a segment whose session was never opened on the wire"))
+            return
+    armed = [t for t, e in session.events() if e.get("kind") == "armed"]
+    if arms < len(armed) and not session.truncated:
+        rep.divergences.append(Divergence(
+            "input", arms, None, "/events", "armed", len(armed), f"{arms} ARM frames",
+            armed[arms], "an armed event without its ARM frame on /link/tx"))
+
+
+def _segment_times(session: Session) -> list[int]:
+    return [t for t, e in session.events() if e.get("kind") == "segment"]
 
 
 def _check_cmds(session: Session, own: set[int], rep: WireReport, stop_at_first: bool) -> None:

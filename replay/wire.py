@@ -16,9 +16,10 @@ from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 
 from firmware_proto import DecoderCounters, FrameDecoder, encode
-from firmware_proto.messages import Cmd, State
+from firmware_proto.messages import Cmd, Message, State
 
-__all__ = ["WireCmd", "WireState", "encode_cmd", "encode_states", "rx_states", "tx_cmds"]
+__all__ = ["WireCmd", "WireState", "encode_cmd", "encode_states", "rx_states", "tx_cmds",
+           "tx_requests"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -80,6 +81,14 @@ def tx_cmds(frames: Iterable[tuple[int, bytes]]) -> Iterator[WireCmd]:
                 yield WireCmd(frame.session, frame.seq, frame.msg, log_ns)
 
 
+def tx_requests(frames: Iterable[tuple[int, bytes]]) -> Iterator[tuple[int, str, int]]:
+    """``(log_ns, message type name, header session)`` of every frame the host wrote."""
+    dec = FrameDecoder()
+    for log_ns, data in frames:
+        for frame in dec.feed(data):
+            yield log_ns, frame.msg.TYPE.name, frame.session
+
+
 def encode_states(states: Iterable[State], session: int, first_seq: int = 0) -> tuple[bytes, int]:
     """The device's frames for ``states`` (one chunk) and the next header seq."""
     out = bytearray()
@@ -90,6 +99,7 @@ def encode_states(states: Iterable[State], session: int, first_seq: int = 0) -> 
     return bytes(out), seq
 
 
-def encode_cmd(cmd: Cmd, session: int, seq: int) -> bytes:
-    """The host's frame for ``cmd`` as the link writes it (a leading delimiter)."""
+def encode_cmd(cmd: Message, session: int, seq: int) -> bytes:
+    """The host's frame for ``cmd`` (a CMD, HELLO, ARM, ...) as the link writes it (a
+    leading delimiter)."""
     return b"\x00" + encode(cmd, session, seq & 0xFFFF)

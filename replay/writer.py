@@ -17,7 +17,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from firmware_proto.messages import Cmd
+from firmware_proto.messages import Arm, Cmd, Hello
 from gateway.recorder import SessionRecorder
 from gateway.schemas import JsonEncoder
 from replay.engine import TraceRun
@@ -66,9 +66,14 @@ def write_run(path: str | Path, run: TraceRun, check: dict[str, Any]) -> Path:
                 if it.kind == SEGMENT:
                     seg += 1
                     session = it.session or 1
+                    rec.write("/link/tx", t, encode_cmd(Hello(session=session), session,
+                                                        tx_seq))
+                    tx_seq += 1
                     rec.event(t, f"segment {seg} starts", kind="segment", segment=seg,
                               session=session)
                 elif it.kind == HOLD:
+                    rec.write("/link/tx", t, encode_cmd(Arm(), session, tx_seq))
+                    tx_seq += 1
                     rec.event(t, "armed", kind="armed")
                 elif it.kind in (STAND, WALK):
                     req = "stand" if it.kind == STAND else "walk"

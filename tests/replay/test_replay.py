@@ -149,3 +149,20 @@ def test_another_robot_description_is_named_by_its_differing_keys(
     out = capsys.readouterr().out
     assert "cpp.wci_ms: 520 -> 500" in out
     assert code == 6  # the recorded outputs came from WCI 500: the re-run with 520 differs
+
+
+def test_a_segment_or_an_arming_that_never_was_on_the_wire_is_an_input_divergence(
+        tmp_path: Path) -> None:
+    from firmware_proto import FrameDecoder
+
+    def drop_arm(topic: str, i: int, data: bytes) -> bytes | None:
+        if topic == "/link/tx":
+            frames = FrameDecoder().feed(data)
+            if frames and frames[0].msg.TYPE.name == "ARM":
+                return None
+        return data
+
+    bad = rewrite(RUN, tmp_path / "noarm.mcap", drop_arm)
+    _, rep = replay_file(bad, jobs=1)
+    assert rep.first is not None and (rep.first.kind, rep.first.channel, rep.first.field) == (
+        "input", "/events", "armed")
