@@ -82,8 +82,7 @@ def _main(args: argparse.Namespace, session: Session) -> int:
             print(f"  written by fourphase check: property "
                   f"{session.metadata['check'].get('property')} failed for system {system.name}"
                   f" ({system.description}); re-run with that system")
-        _, rep = replay_file(args.file, jobs=args.jobs, session=session if args.jobs == 1
-                             else None, system=system)
+        _, rep = replay_file(args.file, jobs=args.jobs, session=session, system=system)
         code = _report(rep, n_state, n_cmd)
         if code == EXIT_OK and _is_check_session(session):
             code = _recheck(session, rep)

@@ -316,7 +316,7 @@ def replay_file(path: str | Path, *, jobs: int = 2, session: Session | None = No
     """
     pool = None
     future = None
-    if jobs > 1 and session is None:
+    if jobs > 1:
         ctx = multiprocessing.get_context("fork")
         pool = ctx.Pool(1)
         future = pool.apply_async(_verify, (str(path),))

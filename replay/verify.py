@@ -20,7 +20,7 @@ from firmware_proto import DecoderCounters
 from gateway.schemas import JsonEncoder, cmd_to_json, state_to_json
 from replay.divergence import Divergence, first_difference
 from replay.reader import Session
-from replay.wire import WireCmd, WireState, rx_states, tx_cmds, tx_requests
+from replay.wire import WireCmd, WireState, rx_states, tx_cmds
 
 __all__ = ["WireReport", "verify_wire"]
 
@@ -74,8 +74,9 @@ def verify_wire(session: Session, *, stop_at_first: bool = True) -> WireReport:
     else:
         _check_states(session, ids, starts, rep, stop_at_first)
     if session.count("/link/tx") and ids:
-        _check_cmds(session, set(ids), rep, stop_at_first)
-        _check_requests(session, ids, rep)
+        requests: list[tuple[int, str, int]] = []
+        _check_cmds(session, set(ids), rep, stop_at_first, requests)
+        _check_requests(session, ids, rep, requests)
     elif session.count("/cmd"):
         rep.notes.append("no raw bytes recorded (/link/tx): the recorded commands cannot be "
                          "checked against the wire")
@@ -143,12 +144,13 @@ def _check_states(session: Session, ids: list[int], starts: list[int], rep: Wire
             f"{len(wire) - wi} STATEs of this session on /link/rx are not on /state"))
 
 
-def _check_requests(session: Session, ids: list[int], rep: WireReport) -> None:
+def _check_requests(session: Session, ids: list[int], rep: WireReport,
+                    requests: list[tuple[int, str, int]]) -> None:
     """Each recorded connection (``segment`` event) had its HELLO on the wire, and every
     ``armed`` event its ARM (the loop core's ``new_segment`` and ``hold`` are inputs too)."""
     hellos: list[int] = []
     arms = 0
-    for _, name, sid in tx_requests(session.raw["/link/tx"]):
+    for _, name, sid in requests:
         if name == "HELLO":
             hellos.append(sid)
         elif name == "ARM":
@@ -172,8 +174,10 @@ def _segment_times(session: Session) -> list[int]:
     return [t for t, e in session.events() if e.get("kind") == "segment"]
 
 
-def _check_cmds(session: Session, own: set[int], rep: WireReport, stop_at_first: bool) -> None:
-    wire: list[WireCmd] = [w for w in tx_cmds(session.raw["/link/tx"]) if w.session in own]
+def _check_cmds(session: Session, own: set[int], rep: WireReport, stop_at_first: bool,
+                requests: list[tuple[int, str, int]]) -> None:
+    wire: list[WireCmd] = [w for w in tx_cmds(session.raw["/link/tx"], requests)
+                           if w.session in own]
     records = session.raw.get("/cmd", [])
     enc = JsonEncoder()
     for i, (log_ns, data) in enumerate(records):

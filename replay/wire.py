@@ -18,8 +18,7 @@ from dataclasses import dataclass
 from firmware_proto import DecoderCounters, FrameDecoder, encode
 from firmware_proto.messages import Cmd, Message, State
 
-__all__ = ["WireCmd", "WireState", "encode_cmd", "encode_states", "rx_states", "tx_cmds",
-           "tx_requests"]
+__all__ = ["WireCmd", "WireState", "encode_cmd", "encode_states", "rx_states", "tx_cmds"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -72,21 +71,20 @@ def rx_states(chunks: Iterable[tuple[int, bytes]], restarts: Iterable[int] = (),
         counters.append(dec.counters)
 
 
-def tx_cmds(frames: Iterable[tuple[int, bytes]]) -> Iterator[WireCmd]:
-    """The CMD frames the host wrote (``/link/tx``: one whole frame per message)."""
+def tx_cmds(frames: Iterable[tuple[int, bytes]],
+            requests: list[tuple[int, str, int]] | None = None) -> Iterator[WireCmd]:
+    """The CMD frames the host wrote (``/link/tx``: one whole frame per message).
+
+    If ``requests`` is given, ``(log_ns, type name, header session)`` of every other
+    frame (HELLO, ARM, ...) is appended to it.
+    """
     dec = FrameDecoder()
     for log_ns, data in frames:
         for frame in dec.feed(data):
             if type(frame.msg) is Cmd:
                 yield WireCmd(frame.session, frame.seq, frame.msg, log_ns)
-
-
-def tx_requests(frames: Iterable[tuple[int, bytes]]) -> Iterator[tuple[int, str, int]]:
-    """``(log_ns, message type name, header session)`` of every frame the host wrote."""
-    dec = FrameDecoder()
-    for log_ns, data in frames:
-        for frame in dec.feed(data):
-            yield log_ns, frame.msg.TYPE.name, frame.session
+            elif requests is not None:
+                requests.append((log_ns, frame.msg.TYPE.name, frame.session))
 
 
 def encode_states(states: Iterable[State], session: int, first_seq: int = 0) -> tuple[bytes, int]:
