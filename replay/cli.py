@@ -92,10 +92,18 @@ def _main(args: argparse.Namespace, session: Session) -> int:
             _err("no observations to plot")
             return EXIT_BAD_FILE
         answered = session.answered_states
-        t0 = answered[0]["t_us"]
-        t = np.array([s["t_us"] - t0 for s in answered[: len(obs)]]) / 1e6
-        codes = np.array([[leg["code"] for leg in o["legs"]] for o in obs[: len(t)]])
-        path = behaviour_plot(t, codes, args.plot, title=str(session.path.name))
+        try:
+            t0 = answered[0]["t_us"]
+            t = np.array([s["t_us"] - t0 for s in answered[: len(obs)]]) / 1e6
+            codes = np.array([[leg["code"] for leg in o["legs"]] for o in obs[: len(t)]])
+            path = behaviour_plot(t, codes, args.plot, title=str(session.path.name))
+        except (KeyError, IndexError, TypeError, ValueError) as exc:
+            _err(f"cannot plot {session.path}: its /state or /observation records lack what "
+                 f"the plot needs ({type(exc).__name__}: {exc})")
+            return EXIT_BAD_FILE
+        except OSError as exc:
+            _err(f"cannot write the plot {args.plot}: {exc}")
+            return EXIT_BAD_FILE
         print(f"  behaviour plot: {path}")
     return code
 
@@ -111,6 +119,9 @@ def _report(rep: ReplayReport, n_state: int, n_cmd: int) -> int:
             print(f"  inputs: {wire.states_checked} of {n_state} /state checked against "
                   f"/link/rx, {wire.cmds_checked} of {n_cmd} /cmd against /link/tx")
     if rep.unusable is not None:
+        first = rep.first
+        if first is not None:
+            print(f"  FIRST DIVERGENCE (before that): {first.line()}")
         _err(f"{rep.unusable} (replay stopped there)")
         return EXIT_BAD_FILE
     compared = [c for c, on in rep.compared.items() if on]

@@ -30,6 +30,9 @@ def pytest_addoption(parser: pytest.Parser) -> None:
                 help="seed of the examples (default 0)")
     g.addoption("--fourphase-out", default=None, metavar="DIR",
                 help="write shrunk failures here (default: the test's tmp directory)")
+    g.addoption("--fourphase-system", default="fourphase", metavar="NAME",
+                help="the system under test (default fourphase; the fault:* variants of "
+                     "replay.faults show that a property can fail)")
 
 
 def _dirs(config: pytest.Config) -> list[Path]:
@@ -85,6 +88,7 @@ class PropertyItem(pytest.Item):
     def runtest(self) -> None:
         from replay.check import check_trace, write_failure
         from replay.exceptions import ReplayError
+        from replay.faults import system_named
         from replay.properties import by_name
 
         parent = self.parent
@@ -92,10 +96,15 @@ class PropertyItem(pytest.Item):
         cfg = self.config
         seed = cfg.getoption("fourphase_seed")
         try:
+            system = system_named(cfg.getoption("fourphase_system"))
+        except KeyError as exc:
+            raise pytest.UsageError(str(exc.args[0])) from None
+        try:
             trace = parent.trace()
             (verdict,) = check_trace(trace, source=str(parent.path),
                                      properties=by_name([self.name]),
-                                     examples=cfg.getoption("fourphase_examples"), seed=seed)
+                                     examples=cfg.getoption("fourphase_examples"), seed=seed,
+                                     system=system)
         except ReplayError as exc:
             raise SessionUnusable(str(exc)) from None
         if verdict.failure is not None:

@@ -121,11 +121,17 @@ def observation_bytes(obs: Any, enc: JsonEncoder) -> bytes:
             f'"learner_reward":{"null" if rew is None else rew},"q":{q}}}').encode()
 
 
-def _loads(data: bytes) -> Any:
+class _NotJson(Exception):
+    def __init__(self, channel: str, index: int, log_ns: int) -> None:
+        super().__init__(channel)
+        self.channel, self.index, self.log_ns = channel, index, log_ns
+
+
+def _loads(data: bytes, channel: str = "", index: int = -1, log_ns: int = 0) -> Any:
     try:
         return json.loads(data)
     except ValueError:
-        return "<not JSON>"
+        raise _NotJson(channel, index, log_ns) from None
 
 
 class _Outputs:
@@ -204,7 +210,7 @@ def rerun(session: Session, *, strict: bool = False, system: System = REAL,
             seg = step.segment
             if k < n_tim and wanted("decision") and not _timing_ok(
                     out.timing[k][1], d.ctrl_seq, seg, len(d.skipped), d.degraded, d.standing):
-                tm = _loads(out.timing[k][1])
+                tm = _loads(out.timing[k][1], "/timing", k, out.timing[k][0])
                 if isinstance(tm, dict):
                     for name, value in (("ctrl_seq", d.ctrl_seq), ("skipped", len(d.skipped)),
                                         ("degraded", d.degraded), ("stand", d.standing)):
@@ -221,7 +227,7 @@ def rerun(session: Session, *, strict: bool = False, system: System = REAL,
                           (f'{{"seq":{seq},"answers":{ans.sample_seq},"valves":'
                            f'{enc.valves(d.valves)}}}').encode()) == data
                 if not ok:
-                    rec = _loads(data)
+                    rec = _loads(data, "/cmd", k, log_ns)
                     exp: dict[str, Any] = {"answers": ans.sample_seq,
                                            "valves": valves_to_json(d.valves)}
                     got_rec = ({key: rec.get(key) for key in exp} if isinstance(rec, dict)
@@ -233,7 +239,7 @@ def rerun(session: Session, *, strict: bool = False, system: System = REAL,
             if k < n_obs and wanted("observation"):
                 log_ns, data = out.obs[k]
                 if observation_bytes(d.result.observation, enc) != data:
-                    rec = _loads(data)
+                    rec = _loads(data, "/observation", k, log_ns)
                     mine = json.loads(enc.observation(d.result.observation))
                     diff = first_difference(rec, mine)
                     if diff is not None:
@@ -242,6 +248,11 @@ def rerun(session: Session, *, strict: bool = False, system: System = REAL,
             k += 1
             if strict and seen:
                 break
+    except _NotJson as exc:
+        rep.unusable = SessionContentError(
+            f"{session.path}: {exc.channel} message {exc.index} (log time "
+            f"{exc.log_ns / 1e9:.3f} s) is not valid JSON; the {k} steps before it were "
+            "re-run and compared", exc.channel, exc.index, exc.index)
     except Exception as exc:  # the re-run itself failed: say where, as a decision
         add(Divergence("decision", k, None, "(re-run)", "exception", "a step",
                        f"{type(exc).__name__}: {exc}", run.last_rx_ns or 0))

@@ -150,3 +150,13 @@ def test_events_that_are_not_objects_are_ignored(tmp_path: Path,
                   if (topic, i) == ("/events", 4) else data)
     code, _ = replay(bad, capsys)
     assert code == 0
+
+
+def test_a_command_message_of_bad_json_stops_the_replay_there_and_says_so(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    bad = rewrite(RUN, tmp_path / "cmdjson.mcap",
+                  lambda topic, i, data: b"{oops" if (topic, i) == ("/cmd", 77) else data)
+    code, text = replay(bad, capsys)
+    assert code == 2
+    assert "/cmd message 77" in text and "not valid JSON" in text
+    assert "the 77 steps before it were re-run" in text

@@ -49,3 +49,17 @@ def test_without_the_option_the_plugin_changes_nothing(tmp_path: Path) -> None:
     assert out.returncode == 0 and "1 passed" in out.stdout
     helptext = pytest_run(tmp_path, "--help").stdout
     assert "--fourphase-sessions" in helptext
+
+
+def test_a_property_that_fails_reports_its_example_and_writes_the_session(tmp_path: Path) -> None:
+    sessions = tmp_path / "sessions"
+    sessions.mkdir()
+    shutil.copy(Path(__file__).parents[1] / "data" / "run-hilsim.mcap", sessions / "run.mcap")
+    out = pytest_run(tmp_path, "--fourphase-sessions", str(sessions), "--fourphase-examples",
+                     "60", "--fourphase-system", "fault:protect_loses", "--fourphase-out",
+                     str(tmp_path / "failures"), "-k", "protect_wins")
+    text = out.stdout + out.stderr
+    assert out.returncode == 1, text
+    assert "protect_wins fails after" in text and "example: batches" in text
+    (written,) = (tmp_path / "failures").glob("*.mcap")
+    assert written.name == "run-protect_wins-seed0.mcap"
