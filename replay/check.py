@@ -138,8 +138,8 @@ def check_trace(base: Trace, *, source: str = "", properties: Sequence[Property]
             # the property failed but not again on the same example: the system under test
             # is not deterministic; keep the last failing example as it was
             flaky = True
-            if messages:
-                found = list(messages)[-1]
+            if messages:  # the shortest failing example seen
+                found = min(messages, key=lambda e: (e.length, len(e.perturbations)))
         if found is None:
             out.append(Verdict(source, prop.name, state.count))
             continue

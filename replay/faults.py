@@ -94,9 +94,14 @@ def q_diverges(cfg: RunConfig) -> Stepper:
 
 
 class _NoisyController(Controller):
+    _previous = 0  # two controllers in a row never glitch at the same step
+
     def __init__(self, *a: Any, **kw: Any) -> None:
         super().__init__(*a, **kw)
-        self._glitch = 1 + os.urandom(1)[0] % 32  # a step chosen by the OS, not the trace
+        glitch = _NoisyController._previous
+        while glitch == _NoisyController._previous:
+            glitch = 1 + os.urandom(1)[0] % 8  # a step chosen by the OS, not the trace
+        _NoisyController._previous = self._glitch = glitch
         self._n = 0
 
     def step(self, state: Any) -> StepResult:

@@ -69,7 +69,10 @@ def perturbed(base: Trace, *, max_ops: int = 4, min_len: int = 20, max_len: int 
                         ).map(lambda ab: (*ab[0], *ab[1]))
     else:
         ops = st.lists(perturbation(kinds=kinds), max_size=max_ops).map(tuple)
-    return st.builds(p.Perturbed, st.integers(0, max(0, n - lo)), st.integers(lo, hi), ops)
+    # the length is drawn before the start, so that a failure shrinks to a short window
+    # around it rather than to a long one from the beginning
+    return st.integers(lo, hi).flatmap(lambda length: st.builds(
+        p.Perturbed, st.integers(0, max(0, n - length)), st.just(length), ops))
 
 
 def perturbed_traces(base: Trace, **kw: object) -> st.SearchStrategy[Trace]:

@@ -20,6 +20,9 @@ from .corpus import trace
 pytestmark = pytest.mark.properties
 
 LEARNING = {"fault:wci_unbounded", "fault:q_diverges"}
+#: faults that a perturbation exposes at once: their failures shrink to a few batches
+AT_ONCE = {"fault:protect_loses", "fault:extends_after_safe", "fault:no_miss_budget",
+           "fault:answers_old_samples", "fault:nondeterministic"}
 
 
 @pytest.mark.parametrize("name", sorted(FAULTS), ids=lambda n: n.split(":")[1])
@@ -30,7 +33,10 @@ def test_each_known_fault_is_caught_by_its_property_on_a_short_trace(name: str) 
                              system=FAULTS[name], max_len=400)
     assert verdict.failure is not None, f"{prop.name} did not catch {name}"
     failure = verdict.failure
-    assert len(failure.trace.batches) <= 200, failure.example.describe()
+    # shrunk: shorter than the recording, and to a few batches where nothing else is needed
+    assert len(failure.trace.batches) < len(base.batches), failure.example.describe()
+    if name in AT_ONCE:
+        assert len(failure.trace.batches) <= 40, failure.example.describe()
     if name != "fault:nondeterministic":  # nothing else is reproducible on its own trace
         assert prop(run_trace(failure.trace, FAULTS[name])) is not None
     assert prop(run_trace(failure.trace, REAL)) is None, "the real system fails it too"

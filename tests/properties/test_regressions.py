@@ -35,7 +35,9 @@ def test_a_kept_failure_replays_and_still_fails_for_its_system_only(
     code = fourphase(["replay", str(path), "--jobs", "1"])
     out = capsys.readouterr().out
     if path.stem == "nondeterministic":
-        assert code == 5  # its own re-run differs: that is the fault
+        # its re-run differs from the recording (5), or, if it happens not to, two more
+        # runs differ from each other (8): that is the fault
+        assert code in (5, 8), out
     else:
         assert code == 8, out
         assert "bit-exact" in out and "still fails" in out
