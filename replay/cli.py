@@ -36,8 +36,9 @@ def register(sub: Any) -> None:
     p.add_argument("--no-rerun", action="store_true", help="only read and summarise")
     p.add_argument("--strict", action="store_true",
                    help="refuse a session recorded by another code version or robot description")
-    p.add_argument("--jobs", type=int, choices=(1, 2), default=2,
-                   help="2: check the inputs against the wire in a second process (default)")
+    p.add_argument("--jobs", type=int, choices=(0, 1, 2), default=0,
+                   help="2: check the inputs against the wire in a second process while this "
+                        "one re-runs; 1: one process; 0 (default): 2 if a core is free")
     p.set_defaults(func=main)
 
 
@@ -82,7 +83,8 @@ def _main(args: argparse.Namespace, session: Session) -> int:
             print(f"  written by fourphase check: property "
                   f"{session.metadata['check'].get('property')} failed for system {system.name}"
                   f" ({system.description}); re-run with that system")
-        _, rep = replay_file(args.file, jobs=args.jobs, session=session, system=system)
+        _, rep = replay_file(args.file, jobs=args.jobs or auto_jobs(), session=session,
+                             system=system)
         code = _report(rep, n_state, n_cmd)
         if code == EXIT_OK and _is_check_session(session):
             code = _recheck(session, rep)
@@ -146,6 +148,18 @@ def _report(rep: ReplayReport, n_state: int, n_cmd: int) -> int:
             print(f"  also: {d.line()}")
     print(f"  verdict: {first.kind} divergence (exit code {first.exit_code})")
     return first.exit_code
+
+
+def auto_jobs() -> int:
+    """2 when a second core is idle enough to check the wire while this one re-runs."""
+    import os
+
+    cores = os.cpu_count() or 1
+    try:
+        load = os.getloadavg()[0]
+    except OSError:
+        load = 0.0
+    return 2 if cores >= 2 and load < cores - 0.5 else 1
 
 
 def _is_check_session(session: Session) -> bool:
