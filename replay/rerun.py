@@ -18,6 +18,7 @@ earliest one decides the exit code.
 
 from __future__ import annotations
 
+import gc
 import json
 import multiprocessing
 from dataclasses import dataclass, field
@@ -327,6 +328,8 @@ def replay_file(path: str | Path, *, jobs: int = 2, session: Session | None = No
     """
     pool = None
     future = None
+    gc_was = gc.isenabled()
+    gc.disable()  # a session is millions of acyclic objects: collecting them is wasted time
     if jobs > 1:
         ctx = multiprocessing.get_context("fork")
         pool = ctx.Pool(1)
@@ -343,6 +346,8 @@ def replay_file(path: str | Path, *, jobs: int = 2, session: Session | None = No
         else:
             wire = verify_wire(session)
     finally:
+        if gc_was:
+            gc.enable()
         if pool is not None:
             pool.close()
             pool.join()
