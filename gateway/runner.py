@@ -40,6 +40,7 @@ from firmware_proto.messages import Cmd, Counters, Error, Estop, GetCounters, St
 from gateway.client import DeviceClient
 from gateway.clock import ClockFit
 from gateway.exceptions import (
+    ControllerError,
     DeviceResetError,
     DeviceTakenError,
     GatewayError,
@@ -279,6 +280,7 @@ class GatewayRunner:
             self._arm("armed")
         if not cfg.walk_at_start:
             self.core.standing = True
+            self._event("standing until the operator walks", kind="operator", request="stand")
         interval = sys.getswitchinterval()
         sys.setswitchinterval(cfg.switch_interval_s)
         try:
@@ -462,8 +464,11 @@ class GatewayRunner:
                         learning=bool(ctrl.learning))
         elif name == "jog" and hasattr(ctrl, "jog") and self.core.armed_seen:
             # (a key held before ARM is not remembered: it must not drive after it)
-            ctrl.jog(int(data.get("channel", -1)), str(data.get("mode", "")),
-                     int(data.get("duty", 0)))
+            try:
+                ctrl.jog(int(data.get("channel", -1)), str(data.get("mode", "")),
+                         int(data.get("duty", 0)))
+            except (ControllerError, TypeError, ValueError) as exc:
+                self._event(f"jog refused: {exc}", "warning", "jog_refused")
         elif name == "release" and hasattr(ctrl, "release"):
             ctrl.release()
         elif name in ("go", "skip") and hasattr(ctrl, "operator"):

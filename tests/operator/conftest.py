@@ -13,7 +13,7 @@ import pytest
 from gateway.link import SerialLink
 from gateway.loop_core import Stepper
 from gateway.operator import ConsoleEndpoint, OperatorEndpoint, socket_pair
-from gateway.run_config import RunnerConfig, RunSummary
+from gateway.run_config import Recorder, RunnerConfig, RunSummary
 from gateway.runner import GatewayRunner
 from hil.plant import Plant
 from hil.virtual_device import VirtualDevice
@@ -54,11 +54,12 @@ class PtyBench:
 class Session:
     """A runner in a thread with the session's end of an operator socket."""
 
-    def __init__(self, url: str, program: Stepper, config: RunnerConfig) -> None:
+    def __init__(self, url: str, program: Stepper, config: RunnerConfig,
+                 recorder: Recorder | None = None) -> None:
         ours, theirs = socket_pair()
         self.console_end = ConsoleEndpoint(theirs)
         self.link = SerialLink.open(url)
-        self.runner = GatewayRunner(self.link, program, None, config,
+        self.runner = GatewayRunner(self.link, program, recorder, config,
                                     operator=OperatorEndpoint(ours))
         self.summary: RunSummary | None = None
         self.thread = threading.Thread(target=self._run, daemon=True)
@@ -66,6 +67,7 @@ class Session:
 
     def _run(self) -> None:
         self.summary = self.runner.run()
+        self.runner.close_log()
         assert self.runner.operator is not None
         self.runner.operator.send_final({"type": "end", "summary": self.summary.to_dict()})
         self.runner.link.close()

@@ -10,6 +10,7 @@ from __future__ import annotations
 import asyncio
 import time
 from collections.abc import Callable, Iterator
+from pathlib import Path
 
 import pytest
 
@@ -18,11 +19,13 @@ from gateway.console.app import IoConsole, RunConsole
 from gateway.controller import Controller
 from gateway.jog import JogProgram
 from gateway.link import SerialLink
+from gateway.recorder import SessionRecorder
 from gateway.robot import load_robot
 from gateway.run_config import RunnerConfig
 from hil.plant import HeldPlant
 from hil.simavr import SimavrBoard, tools_missing
 from hil.stand import StandPlant
+from replay.rerun import replay_file
 
 from ..realtime import realtime
 from .conftest import PtyBench, Session, press, until
@@ -79,19 +82,24 @@ def test_the_run_console_arms_walks_stops_and_e_stops(
 
 
 @realtime
-def test_quit_takes_the_safe_stop_and_learning_toggles(
-    pty_bench: Callable[[HeldPlant], PtyBench],
+def test_quit_takes_the_safe_stop_and_learning_toggles_and_the_session_replays(
+    pty_bench: Callable[[HeldPlant], PtyBench], tmp_path: Path,
 ) -> None:
     bench = pty_bench(HeldPlant())
     ctrl = Controller(load_robot())
-    session = Session(bench.url, ctrl, CONSOLE)
+    log = tmp_path / "run.mcap"
+    session = Session(bench.url, ctrl, CONSOLE, SessionRecorder(log))
     app = RunConsole(session.console_end)
 
     async def drive() -> None:
         async with app.run_test():
             await until(lambda: app.status.get("device") == "CONFIGURED")
+            await press(app, "a")
+            await press(app, "w")
             await press(app, "l")
             await until(lambda: app.status.get("learning") is True, what="learning on")
+            await asyncio.sleep(1.5)  # long enough for the CPP to fire with the learner on
+            await press(app, "s")
             await press(app, "l")
             await until(lambda: app.status.get("learning") is False, what="learning off")
             await press(app, "q")
@@ -102,6 +110,8 @@ def test_quit_takes_the_safe_stop_and_learning_toggles(
     assert (summary.outcome, summary.stop_reason) == ("completed", "quit by the operator")
     assert summary.safe_stop == "DISARM acknowledged"
     assert bench.device.core.state == DeviceState.CONFIGURED
+    _, report = replay_file(log, jobs=1)  # arm, walk, learning, stand: all recorded inputs
+    assert report.exact, report.divergences
 
 
 @realtime
@@ -135,14 +145,16 @@ def test_after_the_device_restarts_it_is_held_safe_until_the_operator_re_arms(
 
 
 @realtime
-def test_io_drives_the_chosen_valve_only_while_its_key_is_held(
-    pty_bench: Callable[[StandPlant], PtyBench],
+def test_io_drives_the_chosen_valve_only_while_its_key_is_held_and_replays(
+    pty_bench: Callable[[StandPlant], PtyBench], tmp_path: Path,
 ) -> None:
     plant = StandPlant()
     bench = pty_bench(plant)
     cfg = RunnerConfig(duration_s=None, operator=True, arm_at_start=False, walk_at_start=True,
                        device=Config(), **NO_DEGRADE)
-    session = Session(bench.url, JogProgram(load_robot()), cfg)
+    log = tmp_path / "io.mcap"
+    rec = SessionRecorder(log, {"run": {"program": "io"}})
+    session = Session(bench.url, JogProgram(load_robot()), cfg, rec)
     app = IoConsole(session.console_end)
     held: list[tuple[float, ...]] = []
 
@@ -180,6 +192,8 @@ def test_io_drives_the_chosen_valve_only_while_its_key_is_held(
     assert all(d[2] == pytest.approx(0.3) and sum(1 for x in d if x) == 1 for d in driven), \
         "only the chosen channel, at the chosen duty"
     assert bench.device.core.flag_estop
+    _, report = replay_file(log, jobs=1)  # the jog keys are recorded inputs: it replays
+    assert report.exact, report.divergences
 
 
 @realtime
