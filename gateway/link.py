@@ -87,6 +87,7 @@ class SerialLink:
         #: checked while waiting for an answer; True ends the wait with SessionStopped
         self.should_abort: Callable[[], bool] | None = None
         self._send_lock = threading.Lock()  # an e-stop may come from the operator's thread
+        self._pending: list[Frame] = []
 
     @classmethod
     def open(cls, url: str, baudrate: int = DEFAULT_BAUD, timeout: float = 0.05, *,
@@ -115,6 +116,9 @@ class SerialLink:
 
     def receive(self, timeout: float | None = None) -> list[Frame]:
         """Frames that arrived; waits up to ``timeout`` s (port default if None) for the first."""
+        if self._pending:  # frames that arrived behind the answer a request waited for
+            frames, self._pending = self._pending, []
+            return frames
         port = self.port
         if timeout is not None:
             port.timeout = timeout
@@ -141,12 +145,16 @@ class SerialLink:
             remaining = deadline - time.monotonic()
             if remaining <= 0:
                 return None, seen
-            for frame in self.receive(min(remaining, 0.05)):
+            frames = self.receive(min(remaining, 0.05))
+            for i, frame in enumerate(frames):
                 seen.append(frame)
                 if predicate(frame):
+                    # what came in behind it is the next receive()'s: nothing is dropped
+                    self._pending = frames[i + 1:] + self._pending
                     return frame, seen
 
     def reset_input(self) -> None:
+        self._pending = []
         try:
             self.port.reset_input_buffer()
         except (serial.SerialException, OSError) as exc:

@@ -105,6 +105,7 @@ class RunSummary:
     late: int = 0  #: samples the device flagged LATE
     degraded: int = 0  #: answered samples commanded Stand by the miss budget
     standing: int = 0  #: answered samples commanded Stand by the operator
+    stale: int = 0  #: samples not newer than the last answered one (reordered, duplicated)
     segments: int = 0  #: connections (1 + successful reconnections)
     reconnects: int = 0
     link_lost_s: float = 0.0  #: time from link loss to a re-armable reconnection, summed

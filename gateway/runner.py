@@ -370,7 +370,8 @@ class GatewayRunner:
         """Reopen the link with bounded backoff until a device answers, or give up."""
         cfg = self.config
         lost_at = time.monotonic()
-        self._event(f"link lost: {why}", "error", "link_lost")
+        self._event(f"link lost: {why}", "error", "link_lost",
+                    cause="timeout" if why.startswith("no STATE for") else "port")
         self._link_state = "reconnecting"
         if self.operator is not None:
             self.operator.send(self._status(time.monotonic()))
@@ -745,7 +746,7 @@ class GatewayRunner:
         st = self.core.stats
         s.samples = st.samples + self._side_samples
         s.answered, s.skipped, s.lost, s.late = st.answered, st.skipped, st.lost, st.late
-        s.degraded, s.standing = st.degraded, st.standing
+        s.degraded, s.standing, s.stale = st.degraded, st.standing, st.stale
         s.latency_us_p50 = st.latencies_us.percentile(50)
         s.latency_us_p99 = st.latencies_us.percentile(99)
         s.host_us_p50 = self.host_us.percentile(50)

@@ -61,7 +61,7 @@ _LEG_OBSERVATION = {
 SUMMARY_PROPERTIES: dict[str, Any] = {
     "url": _STR, "stop_reason": _STR, "outcome": _STR, "exit_code": _INT, "wall_s": _NUM,
     "samples": _INT, "answered": _INT, "skipped": _INT, "lost": _INT, "late": _INT,
-    "degraded": _INT, "standing": _INT, "segments": _INT, "reconnects": _INT,
+    "degraded": _INT, "standing": _INT, "stale": _INT, "segments": _INT, "reconnects": _INT,
     "link_lost_s": _NUM, "foreign_frames": _INT,
     "latency_us_p50": _nullable(_NUM), "latency_us_p99": _nullable(_NUM),
     "step_us_p50": _nullable(_NUM), "step_us_p99": _nullable(_NUM),

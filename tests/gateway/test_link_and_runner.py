@@ -193,3 +193,23 @@ def test_a_truncated_session_is_recovered_up_to_the_last_flush(tmp_path: Path) -
     assert "recovered" in session.problem
     seqs = [s["sample_seq"] for s in session.states]
     assert seqs == list(range(len(seqs))) and len(seqs) > 100
+
+
+def test_frames_behind_an_awaited_answer_are_kept_for_the_next_receive() -> None:
+    from firmware_proto import encode
+    from firmware_proto.messages import LOCKED, Ack, DeviceState, StateFlags
+
+    port = serial_loop()
+    link = SerialLink(port, "loop://")
+    st = State(1, 7, (512,) * 16, 0, 0, 0, LOCKED, DeviceState.CONFIGURED, StateFlags.NONE)
+    port.write(encode(Ack(3, 0, 0), 1, 0) + encode(st, 1, 1))
+    frame, _ = link.wait_for(lambda f: isinstance(f.msg, Ack), 1.0)
+    assert frame is not None
+    (after,) = link.receive(0.1)
+    assert isinstance(after.msg, State) and after.msg.sample_seq == 7
+
+
+def serial_loop():  # type: ignore[no-untyped-def]
+    import serial
+
+    return serial.serial_for_url("loop://", timeout=0.05)
