@@ -9,6 +9,8 @@ and the learned walking cycle interval.
 
 from __future__ import annotations
 
+import hashlib
+import struct
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import NamedTuple
@@ -94,6 +96,22 @@ class RunResult:
     def learned_wci_ms(self) -> int | None:
         """The WCI of the best action of the IW state, when learning (else None)."""
         return self.wci_ms if self.learning else None
+
+    def digest(self) -> str:
+        """SHA-256 (hex) of everything the run produced: codes, firings, distance, falls, Q, states.
+
+        Two runs with the same digest walked bit for bit alike; the experiment report records
+        it for every run, so a figure cannot depend on where (which process, which machine)
+        a run ran.
+        """
+        h = hashlib.sha256()
+        h.update(np.ascontiguousarray(self.codes, dtype=np.int8).tobytes())
+        h.update(np.packbits(np.asarray(self.fired, dtype=bool)).tobytes())
+        h.update(struct.pack("<dqq", self.distance_m, self.falls, self.n_ticks))
+        if self.q is not None:
+            h.update(np.ascontiguousarray(self.q, dtype="<f8").tobytes())
+        h.update(bytes(self.cycle_states))
+        return h.hexdigest()
 
     def counts(self) -> dict[str, dict[str, int]]:
         """Ticks spent in each behaviour, per leg: ``{leg: {code name: ticks}}``."""
@@ -186,50 +204,57 @@ def run(
     # dataclass is slow); ``keep`` holds the objects so that their ids stay theirs.
     drive_of_id: dict[int, float] = {}
     keep: list[Valve] = []
-    codes: list[tuple[int, int, int, int]] = []
-    fired: list[bool] = []
+    drive_get = drive_of_id.__getitem__
+    codes = bytearray()  # 4 codes per tick (int8 0..8)
+    fired = bytearray()  # 1 per tick
     fires = 0
     t = 0
     k = 0
     sense = model.sense
     advance = model.advance
     step = ctrl.step
+    command = ctrl.command
+    cpp = ctrl.cpp
     while k != max_ticks:
         adc, di = sense()
         state = SimState(k, t, adc, di)
-        res = step(state)
-        obs = res.observation
-        if obs.cpp_fired:
+        if on_step is None:
+            cmd = command(state)
+            res = None
+        else:
+            res = step(state)
+            cmd = res.command
+        cpp_fired = cpp.fired
+        if cpp_fired:
             fires += 1
             if fires == max_fires:
                 break
-        cmd = res.command
         try:
-            drive = [drive_of_id[id(v)] for v in cmd]
+            drive = list(map(drive_get, map(id, cmd)))
         except KeyError:
             for v in cmd:
                 if id(v) not in drive_of_id:
                     keep.append(v)
                     drive_of_id[id(v)] = _SIGN[v.mode] * v.duty
-            drive = [drive_of_id[id(v)] for v in cmd]
+            drive = list(map(drive_get, map(id, cmd)))
         t += tick_us
         advance(t, drive)
-        lf, rf, lb, rb = obs.legs
-        codes.append((lf.code, rf.code, lb.code, rb.code))
-        fired.append(obs.cpp_fired)
-        if on_step is not None:
+        codes.extend(ctrl.codes)
+        fired.append(cpp_fired)
+        if res is not None:
+            assert on_step is not None
             on_step(state, res, model)
         k += 1
     q = np.array(ctrl.learner.q, dtype=np.float64) if learn else None
     wci = ctrl.wci_ms
-    if q is not None:  # the greedy action of the IW state
-        wci = robot.learner.action_ms(int(np.argmax(q[IW])))
+    if q is not None:  # the greedy action of the IW state, on the grid it was learned on
+        wci = ctrl.learner.actions_ms[int(np.argmax(q[IW]))]
     return RunResult(
         terrain=terr.name,
         seed=seed,
         tick_hz=robot.tick_hz,
-        codes=np.array(codes, dtype=np.int8).reshape(-1, 4),
-        fired=np.array(fired, dtype=bool),
+        codes=np.frombuffer(bytes(codes), dtype=np.int8).reshape(-1, 4).copy(),
+        fired=np.frombuffer(bytes(fired), dtype=np.bool_).copy(),
         distance_m=model.distance_m,
         falls=model.falls,
         wci_ms=wci,

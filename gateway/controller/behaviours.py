@@ -312,4 +312,15 @@ def build_leg(robot: RobotDescription, leg: LegDescription) -> Subsumption[LegCo
             Action(protect),
         ),
     )
-    return Subsumption(leg.name, behaviours, Executor(lock4))
+    def triggers(c: LegContext) -> int:
+        # the six triggers above in one call (the hot path); a test checks they agree
+        fired = STAND
+        if c.owed:
+            fired |= BACKWARD if c.phase != 0 else FORWARD
+        if c.tilt:
+            fired |= BALANCE if c.foot else LEGDOWN
+        if c.protect:
+            fired |= PROTECT
+        return fired
+
+    return Subsumption(leg.name, behaviours, Executor(lock4), triggers=triggers)

@@ -162,6 +162,11 @@ class Controller:
         self.cycle_states: list[int] = []  #: IW / NIW of every completed cycle
         self._state_name: str | None = None
         self._reward: int | None = None
+        self._obs_legs: tuple[LegObservation, ...] = ()
+        self._q_changed = False
+        self._last_seq_value = 0
+        #: the table 6.1 code of each leg (LF RF LB RB) after the last step
+        self.codes: tuple[int, int, int, int] = (0, 0, 0, 0)
 
     @property
     def wci_ms(self) -> int:
@@ -219,6 +224,31 @@ class Controller:
     # ------------------------------------------------------------------ the step
     def step(self, state: SensorState) -> StepResult:
         """Answer one STATE sample with the command and the observation."""
+        cmd = self.command(state)
+        learning = self.learning
+        lrn = self.learner
+        obs = Observation(
+            self.tick,
+            self._last_seq_value,
+            self._obs_legs,
+            self.cpp.fired,
+            self.cpp.pss,
+            self._wci_ms,
+            self._state_name,
+            lrn.action if learning else None,
+            self._reward,
+            tuple(tuple(row) for row in lrn.q.tolist()) if self._q_changed else None,
+        )
+        return StepResult(cmd, obs)
+
+    def command(self, state: SensorState) -> tuple[Valve, ...]:
+        """:meth:`step` without building the observation: the 16-channel command only.
+
+        The same work as :meth:`step` (which calls it), for callers that need only the
+        command and the behaviour codes (the in-process closed loop): afterwards
+        :attr:`codes` holds the table 6.1 code of each leg (LF RF LB RB) and
+        ``cpp.fired`` whether the CPP fired.
+        """
         seq = state.sample_seq
         last = self._last_seq
         if last is None:
@@ -315,22 +345,11 @@ class Controller:
         self._cycle_total += 4
         if assist:
             self._cycle_assist = True
-
-        learning = self.learning
-        lrn = self.learner
-        obs = Observation(
-            now,
-            seq,
-            tuple(obs_legs),
-            fired,
-            self.cpp.pss,
-            self._wci_ms,
-            self._state_name,
-            lrn.action if learning else None,
-            self._reward,
-            tuple(tuple(row) for row in lrn.q.tolist()) if q_changed else None,
-        )
-        return StepResult(tuple(cmd), obs)
+        self._obs_legs = lf, rf, lb, rb = tuple(obs_legs)
+        self.codes = (lf.code, rf.code, lb.code, rb.code)
+        self._q_changed = q_changed
+        self._last_seq_value = seq
+        return tuple(cmd)
 
     @staticmethod
     def _leg_observation(

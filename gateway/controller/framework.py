@@ -206,7 +206,15 @@ class Subsumption(Generic[C, Out]):
     fired: int = 0
     finished: Behaviour[C, Out] | None = None
     finished_timed_out: bool = False
+    #: optional: all the triggers at once, ``triggers(ctx) -> fired mask``; it must equal
+    #: the OR of the IDs of the behaviours whose own ``trigger(ctx)`` holds (one call per
+    #: tick instead of one per behaviour; the behaviours' triggers stay the definition)
+    triggers: Callable[[C], int] | None = None
     _started: int = field(default=-1, repr=False)  #: tick the active behaviour took over
+    #: (fired, active id, exclude) -> winner: arbitration is a function of these alone
+    _winners: dict[tuple[int, int, int], Behaviour[C, Out] | None] = field(
+        default_factory=dict, repr=False
+    )
 
     def __post_init__(self) -> None:
         seen = 0
@@ -243,18 +251,30 @@ class Subsumption(Generic[C, Out]):
         none or it can suppress it; the active behaviour re-triggered is ignored, and so are
         behaviours whose ID is in ``exclude``.  Sets :attr:`fired`.
         """
-        fired = 0
+        triggers = self.triggers
+        if triggers is None:
+            fired = 0
+            for b in self.behaviours:
+                if b.trigger(ctx):
+                    fired |= b.id
+        else:
+            fired = triggers(ctx)
+        self.fired = fired
+        key = (fired, 0 if active is None else active.id, exclude)
+        try:
+            return self._winners[key]
+        except KeyError:
+            pass
         winner = active
         for b in self.behaviours:
-            if b.trigger(ctx):
-                fired |= b.id
-                if (
-                    b is not winner
-                    and not b.id & exclude
-                    and (winner is None or b.mask & winner.id)
-                ):
-                    winner = b
-        self.fired = fired
+            if (
+                fired & b.id
+                and b is not winner
+                and not b.id & exclude
+                and (winner is None or b.mask & winner.id)
+            ):
+                winner = b
+        self._winners[key] = winner
         return winner
 
     def _take_over(self, b: Behaviour[C, Out], ctx: C, now: int) -> None:
