@@ -162,11 +162,10 @@ class Controller:
         self.cycle_states: list[int] = []  #: IW / NIW of every completed cycle
         self._state_name: str | None = None
         self._reward: int | None = None
-        self._obs_legs: tuple[LegObservation, ...] = ()
         self._q_changed = False
         self._last_seq_value = 0
         #: the table 6.1 code of each leg (LF RF LB RB) after the last step
-        self.codes: tuple[int, int, int, int] = (0, 0, 0, 0)
+        self.codes: list[int] = [0, 0, 0, 0]
 
     @property
     def wci_ms(self) -> int:
@@ -227,10 +226,19 @@ class Controller:
         cmd = self.command(state)
         learning = self.learning
         lrn = self.learner
+        obs_legs = []
+        for sub, ctx, io, cache in zip(self.legs, self.contexts, self._io, self._obs_cache):
+            ex = sub.executor
+            prog = ex.program
+            key = (sub.active, prog, ex.index, ctx.phase, sub.fired)
+            lo_obs = cache.get(key)
+            if lo_obs is None:
+                lo_obs = cache[key] = self._leg_observation(io.name, sub, prog, ctx.phase)
+            obs_legs.append(lo_obs)
         obs = Observation(
             self.tick,
             self._last_seq_value,
-            self._obs_legs,
+            tuple(obs_legs),
             self.cpp.fired,
             self.cpp.pss,
             self._wci_ms,
@@ -291,11 +299,11 @@ class Controller:
         stall_move = self._stall_move
         lock = ValveMode.LOCK
 
-        obs_legs = []
+        codes: list[int] = []
         walk = 0
         assist = False
-        for sub, ctx, io, cache, counts in zip(
-            self.legs, self.contexts, self._io, self._obs_cache, self.leg_counts, strict=True
+        for sub, ctx, io, counts in zip(
+            self.legs, self.contexts, self._io, self.leg_counts, strict=True
         ):
             ai, xm, xs = io.adc, io.x_min, io.x_scale
             a = (adc[ai[0]] - xm[0]) * xs[0]
@@ -327,15 +335,10 @@ class Controller:
             v = io.valves
             cmd[v[0]], cmd[v[1]], cmd[v[2]], cmd[v[3]] = out
 
-            active = sub.active
-            ex = sub.executor
-            prog = ex.program
-            key = (active, prog, ex.index, ctx.phase, sub.fired)
-            lo_obs = cache.get(key)
-            if lo_obs is None:
-                lo_obs = cache[key] = self._leg_observation(io.name, sub, prog, ctx.phase)
-            obs_legs.append(lo_obs)
-            code = lo_obs.code
+            # the table 6.1 code, as _leg_observation gives it
+            prog = sub.executor.program
+            code = 0 if prog is None or sub.active is None else prog.tag
+            codes.append(code)
             counts[code] += 1
             if 1 <= code <= 4:
                 walk += 1
@@ -345,8 +348,7 @@ class Controller:
         self._cycle_total += 4
         if assist:
             self._cycle_assist = True
-        self._obs_legs = lf, rf, lb, rb = tuple(obs_legs)
-        self.codes = (lf.code, rf.code, lb.code, rb.code)
+        self.codes = codes
         self._q_changed = q_changed
         self._last_seq_value = seq
         return tuple(cmd)

@@ -191,20 +191,20 @@ class RobotModel:
         sin = math.sin
         cos = math.cos
         out = []
+        hip_y = HIP_Y_M
         for va, vb, vg, vd, k in self._fk:
-            # k: (front, sign, thigh, shank, foot, p0, pr, kn0, knr, an0, anr, r0, rr, hx, side)
-            g = s[vg] if k[0] else 1.0 - s[vg]
-            pitch = k[5] + g * k[6]
-            hk = 0.5 * (k[7] + s[vb] * k[8]) * k[1]
-            ha = 0.5 * (k[9] + s[va] * k[10]) * k[1]
+            front, sign, thigh, shank, foot, p0, pr, kn0, knr, an0, anr, r0, rr, hx, side = k
+            g = s[vg] if front else 1.0 - s[vg]
+            pitch = p0 + g * pr
+            hk = 0.5 * (kn0 + s[vb] * knr) * sign
+            ha = 0.5 * (an0 + s[va] * anr) * sign
             a1 = pitch + hk
             a2 = pitch - hk
             a3 = pitch + ha
-            fx = k[2] * sin(a1) + k[3] * sin(a2) + k[4] * sin(a3)
-            down = k[2] * cos(a1) + k[3] * cos(a2) + k[4] * cos(a3)
-            roll = k[11] + s[vd] * k[12]
-            lateral = (HIP_Y_M + down * sin(roll)) * k[14]
-            out.append((k[13] + fx, lateral, -down * cos(roll)))
+            fx = thigh * sin(a1) + shank * sin(a2) + foot * sin(a3)
+            down = thigh * cos(a1) + shank * cos(a2) + foot * cos(a3)
+            roll = r0 + s[vd] * rr
+            out.append((hx + fx, (hip_y + down * sin(roll)) * side, -down * cos(roll)))
         return out
 
     def _feet_and_cog(self) -> tuple[list[tuple[float, float, float]], tuple[float, float]]:
