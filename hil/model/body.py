@@ -92,31 +92,78 @@ def support_plane(
         triangle in ``((0,1,2), (0,1,3), (0,2,3), (1,2,3))`` and the barycentric weights of
         the COG in it; None if no triangle contains the COG.
     """
+    # The four triangles unrolled (the hot path of the model), each as the loop
+    # "for (i, j, k) in _TRIANGLES" would compute it: edges from the first corner i,
+    # det = ax·by − bx·ay, barycentric l2, l3, l1, and the plane's height zc at the COG;
+    # ``tests/model/test_support_plane.py`` checks it against that loop.
+    x0, x1, x2, x3 = px
+    y0, y1, y2, y3 = py
+    r0, r1, r2, r3 = pr
+    e = _EPS_BARY
     best = -1
     best_z = 0.0
     bw = (0.0, 0.0, 0.0)
-    for t, (i, j, k) in enumerate(_TRIANGLES):
-        x1 = px[i]
-        y1 = py[i]
-        ax = px[j] - x1
-        ay = py[j] - y1
-        bx = px[k] - x1
-        by = py[k] - y1
-        det = ax * by - bx * ay
-        if -1e-12 < det < 1e-12:
-            continue
+    ax = x1 - x0
+    ay = y1 - y0
+    qx = cx - x0
+    qy = cy - y0
+    # (0, 1, 2)
+    bx = x2 - x0
+    by = y2 - y0
+    det = ax * by - bx * ay
+    if not -1e-12 < det < 1e-12:
+        l2 = (qx * by - bx * qy) / det
+        l3 = (ax * qy - qx * ay) / det
+        l1 = 1.0 - l2 - l3
+        if not (l1 < e or l2 < e or l3 < e):
+            best = 0
+            best_z = l1 * r0 + l2 * r1 + l3 * r2
+            bw = (l1, l2, l3)
+    # (0, 1, 3)
+    bx = x3 - x0
+    by = y3 - y0
+    det = ax * by - bx * ay
+    if not -1e-12 < det < 1e-12:
+        l2 = (qx * by - bx * qy) / det
+        l3 = (ax * qy - qx * ay) / det
+        l1 = 1.0 - l2 - l3
+        if not (l1 < e or l2 < e or l3 < e):
+            zc = l1 * r0 + l2 * r1 + l3 * r3
+            if best < 0 or zc > best_z:
+                best = 1
+                best_z = zc
+                bw = (l1, l2, l3)
+    # (0, 2, 3)
+    ax = x2 - x0
+    ay = y2 - y0
+    det = ax * by - bx * ay
+    if not -1e-12 < det < 1e-12:
+        l2 = (qx * by - bx * qy) / det
+        l3 = (ax * qy - qx * ay) / det
+        l1 = 1.0 - l2 - l3
+        if not (l1 < e or l2 < e or l3 < e):
+            zc = l1 * r0 + l2 * r2 + l3 * r3
+            if best < 0 or zc > best_z:
+                best = 2
+                best_z = zc
+                bw = (l1, l2, l3)
+    # (1, 2, 3)
+    ax = x2 - x1
+    ay = y2 - y1
+    bx = x3 - x1
+    by = y3 - y1
+    det = ax * by - bx * ay
+    if not -1e-12 < det < 1e-12:
         qx = cx - x1
         qy = cy - y1
         l2 = (qx * by - bx * qy) / det
         l3 = (ax * qy - qx * ay) / det
         l1 = 1.0 - l2 - l3
-        if l1 < _EPS_BARY or l2 < _EPS_BARY or l3 < _EPS_BARY:
-            continue
-        zc = l1 * pr[i] + l2 * pr[j] + l3 * pr[k]
-        if best < 0 or zc > best_z:
-            best = t
-            best_z = zc
-            bw = (l1, l2, l3)
+        if not (l1 < e or l2 < e or l3 < e):
+            zc = l1 * r1 + l2 * r2 + l3 * r3
+            if best < 0 or zc > best_z:
+                best = 3
+                bw = (l1, l2, l3)
     if best < 0:
         return None
     i, j, k = _TRIANGLES[best]
@@ -208,7 +255,8 @@ class Body:
         self._fy = [0.0, 0.0, 0.0, 0.0]
         self._r = [0.0, 0.0, 0.0, 0.0]
         self._cog_at = (0.0, 0.0)  #: the COG offset against the feet offsets _fx, _fy
-        self._prev: list[tuple[float, float]] | None = None
+        #: the feet (body frame) at the last step, shape (4, 3)
+        self._prev: list[tuple[float, float, float]] | None = None
 
     # ------------------------------------------------------------------ helpers
     def _points(
@@ -229,26 +277,36 @@ class Body:
         contact = self.contact
         against = self.against
         ground = self._ground
-        for i in range(4):
-            fxi, fyi, fzi = feet[i]
-            e = -fzi
-            e_sum += e
-            # A tilted rigid robot swings its feet (below the hips) the other way from
-            # its COG (above them): offsets to first order in the tilt.
-            px = fxi + e * a
-            py = fyi + e * b
-            fx[i] = px
-            fy[i] = py
-            if tan is None:
+        if tan is not None:
+            # a plane: its height is x · tan(slope), inline (the hot path)
+            for i in range(4):
+                fxi, fyi, fzi = feet[i]
+                e = -fzi
+                e_sum += e
+                # A tilted rigid robot swings its feet (below the hips) the other way from
+                # its COG (above them): offsets to first order in the tilt.
+                px = fxi + e * a
+                fx[i] = px
+                fy[i] = fyi + e * b
+                r[i] = (x0 + px) * tan + e
+        else:
+            for i in range(4):
+                fxi, fyi, fzi = feet[i]
+                e = -fzi
+                e_sum += e
+                px = fxi + e * a
+                py = fyi + e * b
+                fx[i] = px
+                fy[i] = py
                 g = height(x0 + px, y0 + py)
                 ri = g + e
                 if contact[i]:
                     against[i] = False
                 else:
-                    # A foot in the air that the ground rose into (it moved sideways into an
-                    # obstacle's face, rather than coming down onto it) is stopped against
-                    # the face: it neither climbs onto it nor carries the body until it is
-                    # lifted clear.
+                    # A foot in the air that the ground rose into (it moved sideways into
+                    # an obstacle's face, rather than coming down onto it) is stopped
+                    # against the face: it neither climbs onto it nor carries the body
+                    # until it is lifted clear.
                     gap = ri - (z + a * px + b * py)
                     if gap <= 0.0:
                         against[i] = False
@@ -257,8 +315,6 @@ class Body:
                         ri = z + a * px + b * py - 2.0 * CONTACT_TOL_M
                 ground[i] = g
                 r[i] = ri
-            else:
-                r[i] = (x0 + px) * tan + e
         cx = cog[0] - COG_HEIGHT_M * a
         cy = cog[1] - COG_HEIGHT_M * b
         self._cog_at = (cx, cy)
@@ -283,7 +339,7 @@ class Body:
         self.tip_angle = 0.0
         self.supported = sp is not None
         self._contacts(sp)
-        self._prev = [(f[0], f[1]) for f in feet]
+        self._prev = list(feet)
 
     def _contacts(self, sp: tuple[float, float, float, int, float, float, float] | None) -> None:
         z = self.z
@@ -470,16 +526,16 @@ class Body:
         contact = self.contact
         share = self.share
         for i in range(4):
-            x, y, _z = feet[i]
             if contact[i]:
                 # A foot grips in proportion to the weight it carries; one merely touching
                 # (being unloaded or set down) slides instead of dragging the body along.
                 w = share[i] + 0.02
-                px, py = prev[i]
+                x, y, _z = feet[i]
+                px, py, _pz = prev[i]
                 sx += w * (x - px)
                 sy += w * (y - py)
                 wsum += w
-            prev[i] = (x, y)
+        self._prev = list(feet)
         if wsum == 0.0 or dt <= 0.0:
             return
         n = wsum

@@ -162,6 +162,8 @@ class RobotModel:
             )))
         self._loads = [0.0] * N_CH
         self._fric = [0.0] * N_CH
+        #: per leg: the valve channels of α β γ δ and whether it is a front leg
+        self._legs_io = tuple((*v, f) for v, f in zip(self._valves, self._front, strict=True))
         plane = type(self.terrain) in (Terrain, Slope)
         self.body = Body(self.terrain.height, self.terrain.slope_deg(), rng, plane)
         self.tilt = TiltSwitches(rng)
@@ -238,10 +240,11 @@ class RobotModel:
         if sharing:
             even = sharing / (body.contact.count(True) or 1)
             share = [(1.0 - sharing) * w + even for w in share]
-        for i in range(4):
-            va, vb, vg, vd = self._valves[i]
-            if body.contact[i]:
-                w = WEIGHT_LOAD * body.share[i] + LEG_WEIGHT_LOAD
+        contact = body.contact
+        weight = body.share
+        for i, (va, vb, vg, vd, front) in enumerate(self._legs_io):
+            if contact[i]:
+                w = WEIGHT_LOAD * weight[i] + LEG_WEIGHT_LOAD
                 loads[va] = w
                 loads[vb] = w
                 # Weight along the slope pushes the foot forward relative to the body
@@ -250,7 +253,7 @@ class RobotModel:
                 # proportion to the weight it carries (the foot's grip is its friction),
                 # less the part SLOPE_SHARING spreads evenly.
                 slope = slope_all * share[i]
-                loads[vg] = -slope if self._front[i] else slope
+                loads[vg] = -slope if front else slope
                 fric[vg] = STANCE_FRICTION
                 fric[vd] = LATERAL_FRICTION
             else:

@@ -119,13 +119,26 @@ class TiltSwitches:
         hy = self._hyst
         prev = self.state
         state = 0
-        bit = 1
-        for v in (-back, back, -right, right):
-            t5 = th[0] if bit == 1 else th[2] if bit == 4 else th[4] if bit == 16 else th[6]
-            t10 = th[1] if bit == 1 else th[3] if bit == 4 else th[5] if bit == 16 else th[7]
-            if v > (t5 - hy if prev & bit else t5):
-                state |= bit
-            if v > (t10 - hy if prev & (bit << 1) else t10):
-                state |= bit << 1
-            bit <<= 2
+        # sides front (bits 0, 1), back (2, 3), left (4, 5), right (6, 7); a closed switch
+        # opens only below its threshold less the hysteresis
+        v = -back
+        if v > (th[0] - hy if prev & 1 else th[0]):
+            state |= 1
+        if v > (th[1] - hy if prev & 2 else th[1]):
+            state |= 2
+        v = back
+        if v > (th[2] - hy if prev & 4 else th[2]):
+            state |= 4
+        if v > (th[3] - hy if prev & 8 else th[3]):
+            state |= 8
+        v = -right
+        if v > (th[4] - hy if prev & 16 else th[4]):
+            state |= 16
+        if v > (th[5] - hy if prev & 32 else th[5]):
+            state |= 32
+        v = right
+        if v > (th[6] - hy if prev & 64 else th[6]):
+            state |= 64
+        if v > (th[7] - hy if prev & 128 else th[7]):
+            state |= 128
         self.state = state
