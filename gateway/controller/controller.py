@@ -60,7 +60,9 @@ class StepResult:
 class _LegIO:
     """Precomputed channel numbers and calibration of one leg (hot-path constants)."""
 
-    __slots__ = ("adc", "foot", "high", "low", "name", "p0", "p1", "valves", "x_min", "x_scale")
+    __slots__ = (
+        "adc", "cal", "foot", "high", "low", "name", "p0", "p1", "valves", "x_min", "x_scale"
+    )
 
     def __init__(self, robot: RobotDescription, i: int) -> None:
         leg = robot.legs[i]
@@ -79,6 +81,18 @@ class _LegIO:
         lr_low, lr_high = (2, 3) if leg.side == "left" else (3, 2)
         self.low = (fb_low, lr_low)
         self.high = (fb_high, lr_high)
+        #: the hot path's constants in one tuple: A/D channels, raw minima, 1 / spans of
+        #: α β γ δ, the swing's linear form, the foot bit
+        self.cal: tuple[int, int, int, int, float, float, float, float, float, float, float,
+                        float, float, float, int] = (
+            *self.adc, *self.x_min, *self.x_scale, self.p0, self.p1, self.foot
+        )  # type: ignore[assignment]
+
+    def corner(self, sides: tuple[bool, bool, bool, bool]) -> int:
+        """+1 if this leg's corner is low, -1 if high, 0 if level or ambiguous."""
+        lo, hi = self.low, self.high
+        score = sides[lo[0]] + sides[lo[1]] - sides[hi[0]] - sides[hi[1]]
+        return 1 if score > 0 else -1 if score < 0 else 0
 
 
 class Controller:
@@ -135,6 +149,13 @@ class Controller:
         self._stall_move = robot.gait.stall_move
         self._lock = Valve(ValveMode.LOCK, 0)
         self._n_adc = 1 + max(a for io in self._io for a in io.adc)
+        #: the valve channels are LF α β γ δ, RF …, LB …, RB … (0..15): the command is the
+        #: four legs' outputs end to end
+        self._canonical = tuple(v for io in self._io for v in io.valves) == tuple(
+            range(N_VALVES)
+        )
+        #: tilt bits of STATE.di -> each leg's corner sign (a function of the switches alone)
+        self._corners: dict[int, tuple[int, ...]] = {}
         self.reset()
 
     # ------------------------------------------------------------------ state
@@ -150,6 +171,9 @@ class Controller:
         self._tilt_since = -1
         self._wci_ms = self.learner.wci_ms if self.learning else self.fixed_wci_ms
         self._cmd: list[Valve] = [self._lock] * N_VALVES
+        lock4 = (self._lock,) * 4
+        #: each leg's last output (α, β, γ, δ), LF RF LB RB
+        self._outs: list[tuple[Valve, ...]] = [lock4] * len(self.legs)
         self._obs_cache: tuple[dict[tuple[object, ...], LegObservation], ...] = tuple(
             {} for _ in self.legs
         )
@@ -279,9 +303,8 @@ class Controller:
         self.tick = now
 
         # ---- tilt switches, Protect's trigger
-        m = self._side_masks
-        sides = (di & m[0] != 0, di & m[1] != 0, di & m[2] != 0, di & m[3] != 0)
-        tilt = (di & self._tilt_any) != 0
+        tbits = di & self._tilt_any
+        tilt = tbits != 0
         if tilt:
             if self._tilt_since < 0:
                 self._tilt_since = now
@@ -289,51 +312,54 @@ class Controller:
         else:
             self._tilt_since = -1
             protect = False
+        corners = self._corners.get(tbits)
+        if corners is None:
+            m = self._side_masks
+            sides = (di & m[0] != 0, di & m[1] != 0, di & m[2] != 0, di & m[3] != 0)
+            corners = self._corners[tbits] = tuple(io.corner(sides) for io in self._io)
 
         # ---- CPP and learner
         fired = self.cpp.tick(now)
         q_changed = self._on_fire(now) if fired else False
 
         # ---- the four Subsumption objects
-        cmd = self._cmd
+        outs = self._outs
         stall_move = self._stall_move
         lock = ValveMode.LOCK
 
         codes: list[int] = []
         walk = 0
         assist = False
+        i = 0
         for sub, ctx, io, counts in zip(
             self.legs, self.contexts, self._io, self.leg_counts, strict=True
         ):
-            ai, xm, xs = io.adc, io.x_min, io.x_scale
-            a = (adc[ai[0]] - xm[0]) * xs[0]
-            b = (adc[ai[1]] - xm[1]) * xs[1]
-            g = (adc[ai[2]] - xm[2]) * xs[2]
-            d = (adc[ai[3]] - xm[3]) * xs[3]
+            ia, ib, ig, id_, ma, mb, mg, md, ka, kb, kg, kd, p0, p1, foot = io.cal
+            a = (adc[ia] - ma) * ka
+            b = (adc[ib] - mb) * kb
+            g = (adc[ig] - mg) * kg
+            d = (adc[id_] - md) * kd
             ctx.a = 0.0 if a < 0.0 else 1.0 if a > 1.0 else a
             ctx.b = 0.0 if b < 0.0 else 1.0 if b > 1.0 else b
             ctx.g = g = 0.0 if g < 0.0 else 1.0 if g > 1.0 else g
             ctx.d = 0.0 if d < 0.0 else 1.0 if d > 1.0 else d
-            ctx.p = p = io.p0 + io.p1 * g
+            ctx.p = p = p0 + p1 * g
             dp = p - ctx.p_ref
             if dp > stall_move or dp < -stall_move:
                 ctx.p_ref = p
                 ctx.still = 0
-            elif cmd[io.valves[2]].mode is not lock:
+            elif outs[i][2].mode is not lock:
                 # Only the ticks γ was driven (last tick's command) count toward a stall:
                 # a push held by its pace or interrupted by Balance / LegDown is not weak.
                 ctx.still += dt
             ctx.pushed += dt
-            ctx.foot = (di & io.foot) != 0
+            ctx.foot = (di & foot) != 0
             ctx.tilt = tilt
-            lo, hi = io.low, io.high
-            score = sides[lo[0]] + sides[lo[1]] - sides[hi[0]] - sides[hi[1]]
-            ctx.corner = 1 if score > 0 else -1 if score < 0 else 0
+            ctx.corner = corners[i]
             ctx.protect = protect
 
-            out = sub.step(ctx, now)
-            v = io.valves
-            cmd[v[0]], cmd[v[1]], cmd[v[2]], cmd[v[3]] = out
+            outs[i] = sub.step(ctx, now)
+            i += 1
 
             # the table 6.1 code, as _leg_observation gives it
             prog = sub.executor.program
@@ -351,6 +377,13 @@ class Controller:
         self.codes = codes
         self._q_changed = q_changed
         self._last_seq_value = seq
+        if self._canonical:
+            o0, o1, o2, o3 = outs
+            return o0 + o1 + o2 + o3
+        cmd = self._cmd
+        for io, out in zip(self._io, outs, strict=True):
+            v = io.valves
+            cmd[v[0]], cmd[v[1]], cmd[v[2]], cmd[v[3]] = out
         return tuple(cmd)
 
     @staticmethod

@@ -86,19 +86,23 @@ def integrate_strokes(
     """
     sqrt = math.sqrt
     cap = MAX_ASSIST * MAX_ASSIST
-    for k in range(len(strokes)):
-        u = drive[k]
-        s = strokes[k]
-        if u > 0.0:
-            opp = loads[k] + friction[k]
+    k = 0
+    for u, s, load in zip(drive, strokes, loads, strict=True):
+        if u == 0.0:
+            # locked: creeps in the direction of its load (none: the stroke stays put)
+            if load:
+                s -= CREEP_PER_LOAD * load * dt
+                strokes[k] = 0.0 if s < 0.0 else 1.0 if s > 1.0 else s
+        elif u > 0.0:
+            opp = load + friction[k]
             if opp < u:
                 q = 1.0 - opp / u
                 s += v_free[k] * u * sqrt(q if q < cap else cap) * dt
-        elif u < 0.0:
-            opp = friction[k] - loads[k]
+                strokes[k] = 0.0 if s < 0.0 else 1.0 if s > 1.0 else s
+        else:
+            opp = friction[k] - load
             if opp < -u:
                 q = 1.0 + opp / u
                 s += v_free[k] * u * sqrt(q if q < cap else cap) * dt
-        else:
-            s -= CREEP_PER_LOAD * loads[k] * dt
-        strokes[k] = 0.0 if s < 0.0 else 1.0 if s > 1.0 else s
+                strokes[k] = 0.0 if s < 0.0 else 1.0 if s > 1.0 else s
+        k += 1
