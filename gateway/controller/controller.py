@@ -251,7 +251,9 @@ class Controller:
         learning = self.learning
         lrn = self.learner
         obs_legs = []
-        for sub, ctx, io, cache in zip(self.legs, self.contexts, self._io, self._obs_cache):
+        for sub, ctx, io, cache in zip(
+            self.legs, self.contexts, self._io, self._obs_cache, strict=True
+        ):
             ex = sub.executor
             prog = ex.program
             key = (sub.active, prog, ex.index, ctx.phase, sub.fired)
@@ -330,9 +332,8 @@ class Controller:
         codes: list[int] = []
         walk = 0
         assist = False
-        i = 0
-        for sub, ctx, io, counts in zip(
-            self.legs, self.contexts, self._io, self.leg_counts, strict=True
+        for i, (sub, ctx, io, counts) in enumerate(
+            zip(self.legs, self.contexts, self._io, self.leg_counts, strict=True)
         ):
             ia, ib, ig, id_, ma, mb, mg, md, ka, kb, kg, kd, p0, p1, foot = io.cal
             a = (adc[ia] - ma) * ka
@@ -359,7 +360,6 @@ class Controller:
             ctx.protect = protect
 
             outs[i] = sub.step(ctx, now)
-            i += 1
 
             # the table 6.1 code, as _leg_observation gives it
             prog = sub.executor.program

@@ -86,8 +86,7 @@ def integrate_strokes(
     """
     sqrt = math.sqrt
     cap = MAX_ASSIST * MAX_ASSIST
-    k = 0
-    for u, s, load in zip(drive, strokes, loads, strict=True):
+    for k, (u, s, load) in enumerate(zip(drive, strokes, loads, strict=True)):
         if u == 0.0:
             # locked: creeps in the direction of its load (none: the stroke stays put)
             if load:
@@ -105,4 +104,3 @@ def integrate_strokes(
                 q = 1.0 + opp / u
                 s += v_free[k] * u * sqrt(q if q < cap else cap) * dt
                 strokes[k] = 0.0 if s < 0.0 else 1.0 if s > 1.0 else s
-        k += 1
