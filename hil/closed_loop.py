@@ -73,6 +73,11 @@ class RunResult:
     cycles: int
     q: npt.NDArray[np.float64] | None = None
     cycle_states: tuple[int, ...] = field(default=())
+    #: when learning: Q(IW, a) after every learning step, shape (n_steps, n_actions)
+    q_iw_trace: npt.NDArray[np.float64] | None = None
+    #: when learning: the WCI (ms) of each action column at every step, shape
+    #: (n_steps, n_actions) (constant unless the grid is refined)
+    actions_trace: npt.NDArray[np.int32] | None = None
 
     @property
     def n_ticks(self) -> int:
@@ -96,6 +101,16 @@ class RunResult:
     def learned_wci_ms(self) -> int | None:
         """The WCI of the best action of the IW state, when learning (else None)."""
         return self.wci_ms if self.learning else None
+
+    def greedy_wci_trace(self) -> npt.NDArray[np.int32]:
+        """The greedy IW interval (ms) after every learning step, shape (n_steps,).
+
+        Looked up on the grid in force at that step (refinement moves it).
+        """
+        if self.q_iw_trace is None or self.actions_trace is None:
+            raise ClosedLoopError("the run did not learn: it has no learning trace")
+        best = np.argmax(self.q_iw_trace, axis=1)
+        return self.actions_trace[np.arange(len(best)), best].astype(np.int32)
 
     def digest(self) -> str:
         """SHA-256 (hex) of everything the run produced: codes, firings, distance, falls, Q, states.
@@ -215,6 +230,9 @@ def run(
     step = ctrl.step
     command = ctrl.command
     cpp = ctrl.cpp
+    learner = ctrl.learner
+    q_trace: list[list[float]] = []  # Q(IW, ·) after each learning step
+    grid_trace: list[tuple[int, ...]] = []
     while k != max_ticks:
         adc, di = sense()
         state = SimState(k, t, adc, di)
@@ -227,6 +245,9 @@ def run(
         cpp_fired = cpp.fired
         if cpp_fired:
             fires += 1
+            if learn and fires > 1 and len(learner.history) > len(q_trace):
+                q_trace.append(learner.q[IW].tolist())
+                grid_trace.append(learner.actions_ms)
             if fires == max_fires:
                 break
         try:
@@ -262,5 +283,9 @@ def run(
         cycles=max(0, fires - 1),
         q=q,
         cycle_states=tuple(ctrl.cycle_states),
+        q_iw_trace=np.array(q_trace, dtype=np.float64).reshape(-1, len(ctrl.learner.actions_ms))
+        if learn else None,
+        actions_trace=np.array(grid_trace, dtype=np.int32).reshape(-1, len(ctrl.learner.actions_ms))
+        if learn else None,
     )
 

@@ -1,14 +1,17 @@
 """``fourphase sim``: walk the simulated robot in process and print the summary.
 
 ``fourphase sim [--terrain T] [--duration S] [--wci MS | --learn] [--seed N]
-[--log FILE.mcap] [--realtime] [--diagnose]``
+[--trace-lambda L] [--refine] [--log FILE.mcap] [--realtime] [--diagnose]``
 
 ``--log`` records the session (STATE, CMD and observation per tick, the run's summary)
 with :class:`gateway.recorder.SessionRecorder`; ``--realtime`` paces the loop to the
 wall clock (for watching it live); otherwise it runs as fast as it can.  ``--diagnose``
 adds :mod:`hil.diagnostics`'s report (swing stability margins, what closed the tilt
 switches, unfinished swings, stance-foot slide) after the summary.  With ``--learn``
-and no ``--duration``, it runs the thesis's 2000 learning steps.
+and no ``--duration``, it runs the thesis's 2000 learning steps; ``--trace-lambda L``
+learns by Sarsa(λ) and ``--refine`` refines the action grid coarse to fine (both imply
+``--learn``; they set ``learner.trace_lambda`` / ``learner.refine`` of the robot
+description, ``docs/controller.md``).
 """
 
 from __future__ import annotations
@@ -50,6 +53,10 @@ def register(subparsers: Any) -> None:
                       help="fixed walking cycle interval in ms (default: the robot's, 500)")
     mode.add_argument("--learn", action="store_true", help="let the Sarsa learner pick the WCI")
     p.add_argument("--seed", type=int, default=0, help="seed of the model and the learner")
+    p.add_argument("--trace-lambda", type=float, default=None, metavar="L",
+                   help="learn by Sarsa(lambda) with this trace decay, 0..1 (implies --learn)")
+    p.add_argument("--refine", action="store_true",
+                   help="refine the action grid coarse to fine while learning (implies --learn)")
     p.add_argument("--log", default=None, metavar="FILE.mcap", help="record the session")
     p.add_argument("--realtime", action="store_true", help="pace the loop to the wall clock")
     p.add_argument("--diagnose", action="store_true",
@@ -87,8 +94,21 @@ class _Logger:
 
 def main(args: argparse.Namespace) -> int:
     """Run one simulated session; print its summary.  Returns the exit code."""
+    learner: dict[str, object] = {}
+    if args.trace_lambda is not None:
+        learner["trace_lambda"] = args.trace_lambda
+    if args.refine:
+        learner["refine"] = True
+    if learner:
+        if args.wci is not None:
+            print("fourphase sim: --trace-lambda and --refine learn the interval: not with --wci",
+                  file=sys.stderr)
+            return 2
+        args.learn = True
     try:
         robot = load_robot()
+        if learner:
+            robot = robot.replace(learner=learner)
         terrain = parse_terrain(args.terrain, args.seed)
     except (HilError, GatewayError) as exc:
         print(f"fourphase sim: {exc}", file=sys.stderr)
