@@ -13,3 +13,8 @@ class SessionFileError(ReplayError):
 
 class ReplayMismatchError(ReplayError):
     """A re-run did not reproduce the recorded commands bit for bit."""
+
+
+class ExperimentError(ReplayError):
+    """An experiment cannot run as asked: a bad option, an unwritable output folder, an
+    unreachable Dask scheduler, a run that failed in a worker."""

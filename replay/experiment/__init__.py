@@ -1,0 +1,1 @@
+"""Experiments of the thesis run in simulation over many seeds, and their reports."""

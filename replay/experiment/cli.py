@@ -1,0 +1,108 @@
+"""``fourphase experiment thesis``: thesis chapter 6 over many seeds, beside the thesis.
+
+``fourphase experiment thesis [--seeds N] [--out DIR] [--workers K | --dask ADDRESS]
+[--quick] [--no-progress]``
+
+Runs :class:`~replay.experiment.plan.Plan` (``--quick``: the short version, in under a
+minute, for CI) on a local process pool (``--workers``, default: every core) or on the
+Dask scheduler at ``ADDRESS``, and writes ``DIR/report.md`` (figures in ``DIR/figures/``)
+and the self-contained ``DIR/report.html``.  Every bad option is reported in one line,
+without a traceback, with exit code 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from replay.exceptions import ExperimentError
+from replay.experiment.plan import VERIFICATION_SEEDS, LimitSearch, Plan, Results, collect
+from replay.experiment.report import Report, build, write
+from replay.experiment.runner import Runner, make_runner
+
+__all__ = ["main", "register", "run_thesis"]
+
+
+def register(subparsers: Any) -> None:
+    """Add the ``experiment`` sub-command to the ``fourphase`` parser."""
+    p = subparsers.add_parser(
+        "experiment", help="run the thesis's experiments in simulation, over many seeds",
+        description="Run an experiment of the thesis in simulation and write its report.",
+    )
+    sub = p.add_subparsers(dest="experiment", metavar="EXPERIMENT")
+    t = sub.add_parser(
+        "thesis", help="chapter 6: terrains, learning, intervals, limits, beside the thesis",
+        description=__doc__.split("\n\n")[0] if __doc__ else None,
+    )
+    t.add_argument("--seeds", type=int, default=None, metavar="N",
+                   help=f"verification seeds to run (1..{len(VERIFICATION_SEEDS)}; default "
+                        "20, with --quick 2)")
+    t.add_argument("--out", type=Path, default=Path("experiment-thesis"), metavar="DIR",
+                   help="folder for report.md, report.html and figures/ (default "
+                        "./experiment-thesis)")
+    where = t.add_mutually_exclusive_group()
+    where.add_argument("--workers", type=int, default=None, metavar="K",
+                       help="local worker processes (default: every core)")
+    where.add_argument("--dask", default=None, metavar="ADDRESS",
+                       help="run on the Dask scheduler at ADDRESS (tcp://host:port)")
+    t.add_argument("--quick", action="store_true",
+                   help="short runs and few seeds (under a minute; the CI's run)")
+    t.add_argument("--no-progress", action="store_true", help="no progress bar")
+    t.set_defaults(func=main)
+    p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
+
+
+def run_thesis(plan: Plan, runner: Runner, *, progress: bool | None = None) -> Results:
+    """Every run of ``plan`` on ``runner``, grouped (the limit searches included)."""
+    search = LimitSearch(plan)
+    t0 = time.monotonic()
+    outcomes = runner.run(plan.tasks(), search, progress=progress, desc="chapter 6")
+    results = collect(plan, outcomes, search)
+    results.wall_s = time.monotonic() - t0
+    results.where = runner.name
+    return results
+
+
+def _out_folder(path: Path) -> Path:
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        probe = path / ".fourphase-write-test"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as exc:
+        raise ExperimentError(f"cannot write the report to --out {path}: {exc.strerror or exc}")
+    return path
+
+
+def thesis(args: argparse.Namespace) -> Report:
+    n = args.seeds if args.seeds is not None else (2 if args.quick else 20)
+    if not 1 <= n <= len(VERIFICATION_SEEDS):
+        raise ExperimentError(f"--seeds must be within 1..{len(VERIFICATION_SEEDS)}, got {n}")
+    if args.workers is not None and args.workers < 1:
+        raise ExperimentError(f"--workers must be at least 1, got {args.workers}")
+    out = _out_folder(args.out)
+    plan = Plan.short(n) if args.quick else Plan.thesis(n)
+    with make_runner(args.workers, args.dask) as runner:
+        results = run_thesis(plan, runner, progress=False if args.no_progress else None)
+    report = build(results, out)
+    md, page = write(report, out)
+    words = [v.word for v in report.verdicts]
+    print(f"chapter 6 on {len(plan.seeds)} seeds: {len(results.all_outcomes())} runs on "
+          f"{results.where} in {results.wall_s:.1f} s")
+    print(f"observations: {words.count('holds')} hold, {words.count('mixed')} mixed, "
+          f"{words.count('differs')} differ (of {len(words)}); digest {report.digest[:16]}")
+    print(f"report: {md} and {page}")
+    return report
+
+
+def main(args: argparse.Namespace) -> int:
+    """Run ``fourphase experiment thesis``; the exit code."""
+    try:
+        thesis(args)
+    except ExperimentError as exc:
+        print(f"fourphase experiment thesis: {exc}", file=sys.stderr)
+        return 2
+    return 0

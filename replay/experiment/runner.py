@@ -1,0 +1,234 @@
+"""Where an experiment's runs run: this process, a local process pool, or a Dask cluster.
+
+Every runner takes the same tasks and gives the same outcomes (a run is a pure function of
+its task: :func:`~replay.experiment.tasks.execute`), so no figure depends on where a run ran;
+the report records each run's digest to show it.  Runs are handed out longest first (the
+learning runs), and a ``follow_up`` callback may add tasks as others finish (the next step
+of a bisection), so that the workers are never idle while a search waits on one run.
+
+* :class:`SerialRunner` - in this process (``--workers 1``; the tests).
+* :class:`PoolRunner` - a local :class:`~concurrent.futures.ProcessPoolExecutor`.
+* :class:`DaskRunner` - ``distributed.Client(address)`` (``--dask ADDRESS``): a scheduler
+  on this machine or another; its workers need fourphase installed at the same revision,
+  which a canary run checks before anything else is handed out.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import sys
+from collections.abc import Callable, Iterable, Sequence
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from typing import Any
+
+from replay.exceptions import ExperimentError
+from replay.experiment.tasks import Outcome, Task, execute
+
+__all__ = [
+    "DaskRunner",
+    "FollowUp",
+    "PoolRunner",
+    "Runner",
+    "SerialRunner",
+    "make_runner",
+    "parse_dask_address",
+]
+
+#: called with each finished outcome; returns the tasks it makes necessary (may be none)
+FollowUp = Callable[[Outcome], Sequence[Task]]
+
+_ADDRESS = re.compile(r"^(?:(tcp|tls|inproc|ws|wss)://)?([A-Za-z0-9_.\-\[\]:]+?):(\d{1,5})$")
+_CANARY = Task("canary", "flat", 1, 4)
+
+
+def parse_dask_address(address: str) -> str:
+    """``host:port`` or ``tcp://host:port`` (tls, ws, wss too) -> the scheduler's address.
+
+    Raises
+    ------
+    ExperimentError
+        Not of that form, or the port is out of range.
+    """
+    m = _ADDRESS.match(address.strip())
+    if not m or not 0 < int(m.group(3)) < 65536:
+        raise ExperimentError(
+            f"--dask {address!r}: expected a scheduler address such as tcp://127.0.0.1:8786 "
+            "or 127.0.0.1:8786"
+        )
+    return f"{m.group(1) or 'tcp'}://{m.group(2)}:{m.group(3)}"
+
+
+def _cost(task: Task) -> float:
+    return task.cycles * (4.0 if task.learn else 1.0)
+
+
+def _progress(total: int, enabled: bool | None, desc: str) -> Any:
+    from tqdm import tqdm
+
+    # tqdm's disable: True hides, False shows, None shows on a terminal only
+    disable = None if enabled is None else not enabled
+    return tqdm(total=total, unit="run", desc=desc, disable=disable, file=sys.stderr,
+                dynamic_ncols=True)
+
+
+class Runner:
+    """Runs tasks and their follow-ups; subclasses say where."""
+
+    name = "runner"
+    workers = 1
+
+    def run(
+        self,
+        tasks: Iterable[Task],
+        follow_up: FollowUp | None = None,
+        *,
+        progress: bool | None = None,
+        desc: str = "runs",
+    ) -> list[Outcome]:
+        """Every outcome, in the order the runs finished (sort them to report them).
+
+        ``progress`` True / False shows / hides the bar; None shows it on a terminal.
+        """
+        todo = sorted(tasks, key=_cost, reverse=True)
+        done: list[Outcome] = []
+        bar = _progress(len(todo), progress, desc)
+        try:
+            for outcome in self._stream(todo, follow_up, bar):
+                done.append(outcome)
+        finally:
+            bar.close()
+        return done
+
+    def _stream(
+        self, todo: list[Task], follow_up: FollowUp | None, bar: Any
+    ) -> Iterable[Outcome]:
+        raise NotImplementedError
+
+    def close(self) -> None:
+        """Release the workers."""
+
+    def __enter__(self) -> Runner:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def _more(follow_up: FollowUp | None, outcome: Outcome, bar: Any) -> list[Task]:
+    new = list(follow_up(outcome)) if follow_up is not None else []
+    if new:
+        bar.total += len(new)
+        bar.refresh()
+    bar.update(1)
+    return new
+
+
+class SerialRunner(Runner):
+    """In this process, one run after another."""
+
+    name = "this process"
+
+    def _stream(
+        self, todo: list[Task], follow_up: FollowUp | None, bar: Any
+    ) -> Iterable[Outcome]:
+        queue = list(todo)
+        while queue:
+            outcome = execute(queue.pop(0))
+            queue.extend(_more(follow_up, outcome, bar))
+            yield outcome
+
+
+class PoolRunner(Runner):
+    """A local pool of ``workers`` processes."""
+
+    def __init__(self, workers: int) -> None:
+        if workers < 1:
+            raise ExperimentError(f"--workers must be at least 1, got {workers}")
+        self.workers = workers
+        self.name = f"a local pool of {workers} processes"
+        self._pool = ProcessPoolExecutor(max_workers=workers)
+
+    def _stream(
+        self, todo: list[Task], follow_up: FollowUp | None, bar: Any
+    ) -> Iterable[Outcome]:
+        pending: set[Future[Outcome]] = {self._pool.submit(execute, t) for t in todo}
+        while pending:
+            finished, pending = wait(pending, return_when=FIRST_COMPLETED)
+            for fut in finished:
+                try:
+                    outcome = fut.result()
+                except Exception as exc:  # a run failed in a worker: say which
+                    raise ExperimentError(f"a run failed in a worker: {exc!r}") from exc
+                for t in _more(follow_up, outcome, bar):
+                    pending.add(self._pool.submit(execute, t))
+                yield outcome
+
+    def close(self) -> None:
+        self._pool.shutdown(wait=True, cancel_futures=True)
+
+
+class DaskRunner(Runner):
+    """The workers of a Dask distributed scheduler at ``address``."""
+
+    def __init__(self, address: str, *, timeout_s: float = 10.0) -> None:
+        addr = parse_dask_address(address)
+        try:
+            from distributed import Client
+        except ImportError as exc:  # pragma: no cover - a dependency of the package
+            raise ExperimentError("--dask needs the 'distributed' package") from exc
+        try:
+            self._client = Client(addr, timeout=timeout_s, set_as_default=False)
+        except (OSError, TimeoutError) as exc:
+            raise ExperimentError(
+                f"cannot reach the Dask scheduler at {addr} within {timeout_s:g} s: {exc}"
+            ) from None
+        info = self._client.scheduler_info()
+        self.workers = sum(int(w.get("nthreads", 1)) for w in info.get("workers", {}).values())
+        self.name = f"the Dask scheduler at {addr} ({len(info.get('workers', {}))} workers)"
+        if self.workers < 1:
+            self.close()
+            raise ExperimentError(f"the Dask scheduler at {addr} has no workers")
+        here = execute(_CANARY).digest
+        try:
+            there = self._client.submit(execute, _CANARY, pure=False).result(timeout=60)
+        except Exception as exc:
+            self.close()
+            raise ExperimentError(f"a canary run failed on the Dask workers: {exc!r}") from None
+        if there.digest != here:
+            self.close()
+            raise ExperimentError(
+                f"the Dask workers at {addr} walk differently from this machine (another "
+                "fourphase revision?): their figures would not be this tree's"
+            )
+
+    def _stream(
+        self, todo: list[Task], follow_up: FollowUp | None, bar: Any
+    ) -> Iterable[Outcome]:
+        from distributed import as_completed
+
+        futures = as_completed([self._client.submit(execute, t, pure=False) for t in todo])
+        for fut in futures:
+            try:
+                outcome = fut.result()
+            except Exception as exc:
+                raise ExperimentError(f"a run failed on a Dask worker: {exc!r}") from exc
+            for t in _more(follow_up, outcome, bar):
+                futures.add(self._client.submit(execute, t, pure=False))
+            yield outcome
+
+    def close(self) -> None:
+        self._client.close()
+
+
+def make_runner(workers: int | None = None, dask: str | None = None) -> Runner:
+    """The runner the options ask for: Dask if ``dask``, else a pool of ``workers`` (default:
+    the machine's cores), else (1 worker) this process."""
+    if dask is not None:
+        if workers is not None:
+            raise ExperimentError("give --workers or --dask, not both")
+        return DaskRunner(dask)
+    n = workers if workers is not None else (os.cpu_count() or 1)
+    if n < 1:
+        raise ExperimentError(f"--workers must be at least 1, got {n}")
+    return SerialRunner() if n == 1 else PoolRunner(n)
