@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from hil.analysis import LEG_INDEX, autocorrelation, cross_correlation
-from replay.experiment.claims import CROSS, THESIS_P, WARM_UP_CYCLES, quality, speeds
+from replay.experiment.claims import CROSS, THESIS_P, WARM_UP_CYCLES, speeds
 from replay.experiment.plan import LIMITS, TERRAINS, Results
 from replay.experiment.stats import mean_ci
 from replay.experiment.tasks import SAMPLING_PHASES, Outcome
@@ -47,9 +47,9 @@ def _band(ax: Any, x: Any, rows: list[np.ndarray], **kw: Any) -> None:
     a = np.asarray(rows, dtype=float)
     cis = [mean_ci(list(a[:, j])) for j in range(a.shape[1])]
     m = np.array([c.mean for c in cis])
-    ax.plot(x, m, **kw)
+    (line,) = ax.plot(x, m, **kw)
     ax.fill_between(x, [c.lo for c in cis], [c.hi for c in cis], alpha=0.2,
-                    color=kw.get("color"))
+                    color=line.get_color(), lw=0)
 
 
 def behaviour_plot(o: Outcome, title: str, path: Path) -> Path:
@@ -153,7 +153,7 @@ def quality_plot(r: Results, path: Path) -> Path:
     readings: list[tuple[str, Any]] = [
         ("per tick", lambda o: o.quality_tick),
         ("per phase step (assist first)", lambda o: o.quality_priority),
-        (f"per step, sampled at φ = {SAMPLING_PHASES[2]}", lambda o: o.quality_sampled[2]),
+        (f"per step, sampled at φ = {SAMPLING_PHASES[4]}", lambda o: o.quality_sampled[4]),
     ]
     w = 0.25
     for k, (name, get) in enumerate(readings):
@@ -181,6 +181,7 @@ def sampling_plot(r: Results, path: Path) -> Path:
         ax.axhline(100 * THESIS_P[t], ls=":", lw=0.8, color=ax.lines[-1].get_color())
     ax.set_xlabel("sampling instant φ (fraction of the phase step after the CPP fired)")
     ax.set_ylabel("P (%), one sample per leg per step")
+    ax.set_ylim(0, 102)
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
     fig.tight_layout()
@@ -248,6 +249,7 @@ def interval_plot(r: Results, path: Path) -> Path:
     ax.axvline(500, color="grey", ls=":", label="empirical 500 ms")
     ax.set_xlabel("walking cycle interval (ms)")
     ax.set_ylabel("% of leg-ticks")
+    ax.set_ylim(0, 102)
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
     fig.tight_layout()
@@ -321,5 +323,4 @@ def draw_all(r: Results, folder: Path) -> dict[str, Path]:
     ):
         out[f] = fn(r, folder / f)
     assert set(out) == set(FIGURES), set(out) ^ set(FIGURES)
-    _ = quality  # (re-exported helpers used by the claims)
     return out

@@ -38,7 +38,7 @@ __all__ = [
 
 #: instants within a phase step (fraction of the interval after the firing) at which the
 #: per-step reading samples each leg's code
-SAMPLING_PHASES: tuple[float, ...] = (0.05, 0.25, 0.5, 0.75, 0.95)
+SAMPLING_PHASES: tuple[float, ...] = (0.05, 0.15, 0.25, 0.35, 0.45, 0.55, 0.65, 0.75, 0.85, 0.95)
 #: cycles skipped at the start of the per-tick excerpt (the robot finding its feet)
 EXCERPT_FROM_CYCLE = 12
 EXCERPT_CYCLES = 20
