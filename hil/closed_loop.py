@@ -110,7 +110,7 @@ class RunResult:
         if self.q_iw_trace is None or self.actions_trace is None:
             raise ClosedLoopError("the run did not learn: it has no learning trace")
         best = np.argmax(self.q_iw_trace, axis=1)
-        return self.actions_trace[np.arange(len(best)), best].astype(np.int32)
+        return np.asarray(self.actions_trace[np.arange(len(best)), best], dtype=np.int32)
 
     def digest(self) -> str:
         """SHA-256 (hex) of everything the run produced: codes, firings, distance, falls, Q, states.

@@ -151,34 +151,46 @@ CLAIMS: tuple[Claim, ...] = (
     Claim("flat-speed", "6.2.1", "flat ground: \"approximately 6 to 7 metres/minute\"",
           calibration("the hip swing range and the slip are set so that 500 ms gives 6-7 m/min"),
           lambda r: _mean(speeds(r, "flat"), digits=2, unit="m/min"),
-          lambda r, i: _in(r.walks["flat"][i].speed_m_min, FLAT_SPEED)),
+          lambda r, i: _in(r.walks["flat"][i].speed_m_min, FLAT_SPEED),
+          "the slip (5 % + 0.3 × foot speed ± 4 %) and legs that do not quite reach their "
+          "positions spread the speed around 7 m/min"),
     Claim("staircase", "6.2.1", "\"for the majority of the time, each of the legs are following "
           "the ideal walking cycle\" (4 → 3 → 2 → 1)", RESULT,
           lambda r: "worst leg's share of 4→3→2→1 step transitions "
           + _mean([staircase(o) for o in r.correlation], 100, 0, "%"),
-          lambda r, i: staircase(r.correlation[i]) > 0.5),
+          lambda r, i: staircase(r.correlation[i]) > 0.5,
+          "a stumble (an assist on every leg for a few steps) breaks the 4 → 3 → 2 → 1 "
+          "transitions, which weighs more in a short run"),
     Claim("autocorrelation", "6.2.1, fig. 6.2-b", "\"a periodic peak occurs every 4 steps\"",
           RESULT,
           lambda r: "first peak at lag 4 on all four legs on "
           f"{sum(auto_peaks(o) == [4] * 4 for o in r.correlation)}/{len(r.seeds)} seeds",
-          lambda r, i: auto_peaks(r.correlation[i]) == [4] * 4),
+          lambda r, i: auto_peaks(r.correlation[i]) == [4] * 4,
+          "in a short run a stumble's assist codes shift the autocorrelation's first peak off lag"
+          " 4"),
     Claim("cross-correlation", "6.2.1, fig. 6.2-c", "first peaks LF/RB 1, LF/RF 2, LF/LB 3, "
           "RB/RF 1, RB/LB 2, RF/LB 1", RESULT,
           lambda r: "all six lags as the thesis's on "
           f"{sum(cross_peaks(o) == CROSS for o in r.correlation)}/{len(r.seeds)} seeds",
-          lambda r, i: cross_peaks(r.correlation[i]) == CROSS),
+          lambda r, i: cross_peaks(r.correlation[i]) == CROSS,
+          "a stumble in which all four legs show assist codes adds a peak at lag 0 that can tie a"
+          " lag of 3 (a run needs ≈ 200 cycles)"),
     Claim("interval-500", "6.1", "500 ms: \"the robot exhibited a 'stable' walking behaviour\"",
           calibration("the free γ speed and the push pace are set so that a swing and a "
                       "Backward unit fit 500 ms"),
           lambda r: "cycles judged IW at 500 ms "
           + _mean([o.iw_fraction for o in r.walks["flat"]], 100, 0, "%"),
-          lambda r, i: r.walks["flat"][i].iw_fraction >= 0.5),
+          lambda r, i: r.walks["flat"][i].iw_fraction >= 0.5,
+          "a cycle with any Balance, LegDown or Protect is not IW, and a stumble makes several in"
+          " a row"),
     Claim("decline-balance", "6.2.2, fig. 6.3-a", "decline: \"more Balance behaviours (and some "
           "Leg Down behaviours)\" than flat ground", RESULT,
           lambda r: "Balance " + _mean(shares(r, "decline", BALANCE), 100, 1, "%") + " vs flat "
           + _mean(shares(r, "flat", BALANCE), 100, 1, "%") + " of leg-ticks",
           lambda r, i: r.walks["decline"][i].share(BALANCE) > r.walks["flat"][i].share(BALANCE)
-          and r.walks["decline"][i].share(LEGDOWN) > 0),
+          and r.walks["decline"][i].share(LEGDOWN) > 0,
+          "the decline's Balance comes from the static tilt when the attitude swings: a short run"
+          " may see little of it"),
     Claim("decline-speed", "6.2.2", "decline: \"slightly faster (approximately 10 "
           "metres/minute)\"", RESULT,
           lambda r: _mean(speeds(r, "decline"), digits=2, unit="m/min"),
@@ -189,7 +201,9 @@ CLAIMS: tuple[Claim, ...] = (
           lambda r: "ratio " + _mean([d.speed_m_min / f.speed_m_min for d, f in
                                       zip(r.walks["decline"], r.walks["flat"], strict=True)],
                                      digits=2),
-          lambda r, i: r.walks["decline"][i].speed_m_min > r.walks["flat"][i].speed_m_min),
+          lambda r, i: r.walks["decline"][i].speed_m_min > r.walks["flat"][i].speed_m_min,
+          "the body runs ahead of its feet downhill by only ≈ 15 %, within the spread of a short "
+          "run"),
     Claim("incline-stand", "6.2.2, fig. 6.3-b", "incline: \"more Stand behaviours … compared to "
           "… flat ground and decline\"",
           calibration("the stall rule gait.stall_move was moved until the loaded uphill "
@@ -198,7 +212,9 @@ CLAIMS: tuple[Claim, ...] = (
           + _mean(shares(r, "flat", STAND), 100, 1, "%") + ", decline "
           + _mean(shares(r, "decline", STAND), 100, 1, "%"),
           lambda r, i: r.walks["incline"][i].share(STAND)
-          > max(r.walks["flat"][i].share(STAND), r.walks["decline"][i].share(STAND))),
+          > max(r.walks["flat"][i].share(STAND), r.walks["decline"][i].share(STAND)),
+          "the uphill Stand comes from the stall rule catching the loaded back legs: a short run "
+          "may catch few"),
     Claim("incline-speed", "6.2.2", "incline: \"much slower (approximately 3 metres/minute)\"",
           RESULT, lambda r: _mean(speeds(r, "incline"), digits=2, unit="m/min"),
           lambda r, i: _in(r.walks["incline"][i].speed_m_min, INCLINE_SPEED),
@@ -221,12 +237,16 @@ CLAIMS: tuple[Claim, ...] = (
     Claim("flat-best", "6.2.2, table 6.2", "flat ground is walked best of the four terrains",
           RESULT, lambda r: _mean(quality(r, "flat"), 100, 1, "%"),
           lambda r, i: all(r.walks["flat"][i].quality_tick > r.walks[t][i].quality_tick
-                           for t in ("decline", "incline", "uneven"))),
+                           for t in ("decline", "incline", "uneven")),
+          "flat ground loses ≈ 14 points to the legs waiting for the PSS, the decline only a few "
+          "more: a stumble can swap them"),
     Claim("decline-over-incline", "table 6.2", "decline 83 % > incline 79 %",
           calibration("the push pace gait.push_rate was introduced until the decline no "
                       "longer lost to Stand"),
           lambda r: f"decline − incline {_mean([d - c for d, c in zip(quality(r, 'decline'), quality(r, 'incline'), strict=True)], 100, 1, 'points')}",  # noqa: E501
-          lambda r, i: r.walks["decline"][i].quality_tick > r.walks["incline"][i].quality_tick),
+          lambda r, i: r.walks["decline"][i].quality_tick > r.walks["incline"][i].quality_tick,
+          "the incline's loss is Stand and Balance from the back legs; a short or unlucky decline"
+          " run can lose as much"),
     Claim("incline-over-uneven", "table 6.2", "incline 79 % > uneven ground 71 %", RESULT,
           lambda r: f"incline − uneven {_mean([c - u for c, u in zip(quality(r, 'incline'), quality(r, 'uneven'), strict=True)], 100, 1, 'points')}",  # noqa: E501
           lambda r, i: r.walks["incline"][i].quality_tick > r.walks["uneven"][i].quality_tick,
@@ -241,7 +261,8 @@ CLAIMS: tuple[Claim, ...] = (
         for t, why in (
             ("flat", "the legs stand out the rest of the interval after a paced unit (≈ 440 "
                      "of 500 ms)"),
-            ("decline", ""),
+            ("decline", "the decline is walked within a few points of the thesis's 83 %; a short "
+                        "run spreads it"),
             ("incline", "the loaded back legs stall and stand, and their swings tip the body "
                         "back onto the 5° switch"),
             ("uneven", "the modelled floor is easier than the thesis's books under the carpet"),
@@ -252,11 +273,14 @@ CLAIMS: tuple[Claim, ...] = (
           calibration("the stage timings and free speeds are derived from the 500 ms interval"),
           lambda r: _sweep_text(r, 300, (BALANCE, LEGDOWN, PROTECT), "assists"),
           lambda r, i: _sweep_share(r, 300, i, BALANCE, LEGDOWN, PROTECT)
-          > _sweep_share(r, 450, i, BALANCE, LEGDOWN, PROTECT)),
+          > _sweep_share(r, 450, i, BALANCE, LEGDOWN, PROTECT),
+          'at 300 ms the swings are cut short, but in a short run few of them end in a stumble'),
     Claim("too-long", "4.4, 5.3", "too long an interval makes the legs stand",
           calibration("the push pace is set so that a unit fills ≈ 440 ms"),
           lambda r: _sweep_text(r, 600, (STAND,), "Stand"),
-          lambda r, i: _sweep_share(r, 600, i, STAND) > _sweep_share(r, 450, i, STAND)),
+          lambda r, i: _sweep_share(r, 600, i, STAND) > _sweep_share(r, 450, i, STAND),
+          "at 600 ms the legs stand out the interval after a paced unit (≈ 440 ms); only a run of"
+          " a few cycles can miss it"),
     Claim("owci-flat", "6.3.1, fig. 6.4-a", "flat ground: action 3, \"OWCI … 495 ms ± 7.5 ms\"",
           RESULT,
           lambda r: "learned " + _mean([o.wci_ms for o in r.learn["flat"]], digits=0, unit="ms")
@@ -268,7 +292,8 @@ CLAIMS: tuple[Claim, ...] = (
           lambda r: "; ".join(f"{t} " + _mean([o.wci_ms for o in r.learn[t]], digits=0)
                               for t in r.learn) + " ms",
           lambda r, i: len({r.learn[t][i].wci_ms for t in r.learn}) == 1,
-          "the IW actions tie within noise, so each terrain's run settles on its own"),
+          "no incline cycle is IW (a Balance in every cycle), so Q(IW, ·) stays 0 and its greedy "
+          "action is the first, 465 ms; elsewhere the IW actions tie within noise"),
     Claim("about-200", "6.3.1", "\"could actually find its optimal policy in about 200 "
           "learning steps\"", RESULT,
           lambda r: "greedy interval settles for good after "
@@ -282,8 +307,8 @@ CLAIMS: tuple[Claim, ...] = (
                               for t in r.learn),
           lambda r, i: final_q(r.learn["flat"][i]) > final_q(r.learn["decline"][i])
           > final_q(r.learn["incline"][i]) > final_q(r.learn["uneven"][i]),
-          "the final max Q(IW, a) is ≈ +1 wherever some interval gives IW cycles: it ranks "
-          "only the terrains whose cycles are rarely IW"),
+          "the final max Q(IW, a) is ≈ +1 wherever some interval gives IW cycles and 0 where "
+          "none does (the incline): the uneven ground's IW cycles rank it above the decline"),
     Claim("limit-incline", "6.2.2", "\"a maximum incline of 5.1 degrees\"",
           calibration("robot.SLOPE_LOAD = 5.3 is set so that the stance legs stall near 5°"),
           lambda r: _limit_text(r, "incline"),

@@ -13,13 +13,21 @@ without a traceback, with exit code 2.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 import time
 from pathlib import Path
 from typing import Any
 
 from replay.exceptions import ExperimentError
-from replay.experiment.plan import VERIFICATION_SEEDS, LimitSearch, Plan, Results, collect
+from replay.experiment.plan import (
+    DEVELOPMENT_SEEDS,
+    VERIFICATION_SEEDS,
+    LimitSearch,
+    Plan,
+    Results,
+    collect,
+)
 from replay.experiment.report import Report, build, write
 from replay.experiment.runner import Runner, make_runner
 
@@ -48,6 +56,10 @@ def register(subparsers: Any) -> None:
                        help="local worker processes (default: every core)")
     where.add_argument("--dask", default=None, metavar="ADDRESS",
                        help="run on the Dask scheduler at ADDRESS (tcp://host:port)")
+    t.add_argument("--seed-set", choices=("verification", "development"),
+                   default="verification",
+                   help="verification seeds 101.. (default; no constant was tuned on them) or "
+                        "the development seeds 1-10 the constants were tuned on")
     t.add_argument("--quick", action="store_true",
                    help="short runs and few seeds (under a minute; the CI's run)")
     t.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -73,18 +85,23 @@ def _out_folder(path: Path) -> Path:
         probe.write_bytes(b"")
         probe.unlink()
     except OSError as exc:
-        raise ExperimentError(f"cannot write the report to --out {path}: {exc.strerror or exc}")
+        raise ExperimentError(
+            f"cannot write the report to --out {path}: {exc.strerror or exc}"
+        ) from None
     return path
 
 
 def thesis(args: argparse.Namespace) -> Report:
-    n = args.seeds if args.seeds is not None else (2 if args.quick else 20)
-    if not 1 <= n <= len(VERIFICATION_SEEDS):
-        raise ExperimentError(f"--seeds must be within 1..{len(VERIFICATION_SEEDS)}, got {n}")
+    pool = DEVELOPMENT_SEEDS if args.seed_set == "development" else VERIFICATION_SEEDS
+    n = args.seeds if args.seeds is not None else min(len(pool), 2 if args.quick else 20)
+    if not 1 <= n <= len(pool):
+        raise ExperimentError(f"--seeds must be within 1..{len(pool)} ({args.seed_set} seeds "
+                              f"{pool[0]}-{pool[-1]}), got {n}")
     if args.workers is not None and args.workers < 1:
         raise ExperimentError(f"--workers must be at least 1, got {args.workers}")
     out = _out_folder(args.out)
     plan = Plan.short(n) if args.quick else Plan.thesis(n)
+    plan = dataclasses.replace(plan, seeds=pool[:n])
     with make_runner(args.workers, args.dask) as runner:
         results = run_thesis(plan, runner, progress=False if args.no_progress else None)
     report = build(results, out)

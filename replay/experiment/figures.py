@@ -9,6 +9,7 @@ over the seeds with its 95 % interval.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -239,11 +240,12 @@ def interval_plot(r: Results, path: Path) -> Path:
     fig, ax = plt.subplots(figsize=(8, 4.5))
     wcis = sorted(r.sweep)
     x = np.array(wcis, dtype=float)
-    for name, get, colour in (
+    series: tuple[tuple[str, Callable[[Outcome], float], str], ...] = (
         ("P per tick", lambda o: 100 * o.quality_tick, "k"),
         ("Stand", lambda o: 100 * o.share(5), "tab:orange"),
         ("Balance + LegDown + Protect", lambda o: 100 * o.share(6, 7, 8), "tab:blue"),
-    ):
+    )
+    for name, get, colour in series:
         rows = [np.array([get(r.sweep[w][i]) for w in wcis]) for i in range(len(r.seeds))]
         _band(ax, x, rows, color=colour, marker="o", ms=3, label=name)
     ax.axvline(500, color="grey", ls=":", label="empirical 500 ms")

@@ -5,7 +5,8 @@
 * the four terrains of 6.2 at the empirical 500 ms interval (``walk_cycles``, 100 as in
   table 6.2) and a longer flat walk for the correlations of figures 6.2-b/c;
 * the 2000-step Sarsa run of 6.3 on each terrain (the per-terrain OWCI, thesis 6.3.2), and
-  on flat ground Sarsa(λ) and coarse-to-fine refinement beside one-step Sarsa;
+  on flat ground Sarsa(λ) and coarse-to-fine refinement beside one-step Sarsa (on the first
+  ``learner_seeds`` seeds, 10: the plan's costliest runs);
 * the interval sweep: flat ground at each WCI of ``sweep_ms``;
 * three limit searches by bisection (thesis 6.2.2: incline 5.1°, decline 8.3°, obstacles
   65 mm), on ``slope:DEG`` and ``obstacles:MM``.
@@ -118,7 +119,10 @@ class Plan:
     learn_steps: int = 2000
     sweep_ms: tuple[int, ...] = (300, 350, 400, 450, 500, 550, 600)
     limit_cycles: int = 100
-    bisection_steps: int = 6
+    bisection_steps: int = 5
+    #: seeds of the Sarsa(λ) and refinement runs beside one-step Sarsa (the first
+    #: ``learner_seeds`` of ``seeds``; each is a 2000-step run, the plan's costliest part)
+    learner_seeds: int = 10
     quick: bool = False
 
     @classmethod
@@ -140,8 +144,9 @@ class Plan:
             out += [Task("sweep", "flat", s, self.walk_cycles, wci_ms=w)
                     for w in self.sweep_ms if w != 500]
             out += [Task("learn", t, s, self.learn_steps, learn=True) for t in TERRAINS]
-            out += [Task("learner", "flat", s, self.learn_steps, learn=True, learner=opts,
-                         label=name) for name, opts in LEARNER_VARIANTS[1:]]
+            if s in self.seeds[: self.learner_seeds]:
+                out += [Task("learner", "flat", s, self.learn_steps, learn=True,
+                             learner=opts, label=name) for name, opts in LEARNER_VARIANTS[1:]]
         return out + [self._probe(b, b.hi) for b in self.bisections()]
 
     def bisections(self) -> list[Bisection]:
@@ -226,7 +231,7 @@ def collect(plan: Plan, outcomes: list[Outcome], search: LimitSearch) -> Results
     if 500 in plan.sweep_ms:
         sweep[500] = walks_["flat"]
     learn = {t: part("learn", t) for t in TERRAINS}
-    learners = {LEARNER_VARIANTS[0][0]: learn["flat"]}
+    learners = {LEARNER_VARIANTS[0][0]: learn["flat"][: plan.learner_seeds]}
     for name, _ in LEARNER_VARIANTS[1:]:
         learners[name] = _by_seed([o for o in outcomes if o.task.group == "learner"
                                    and o.task.label == name])

@@ -15,6 +15,7 @@ import hashlib
 import html
 import platform
 import subprocess
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -104,14 +105,14 @@ def _quality_section(r: Results) -> list[Block]:
         w = r.walks[t]
         rows.append((t, f"{100 * THESIS_P[t]:.0f} %", _ci([o.quality_tick for o in w]),
                      _ci([o.quality_priority for o in w]),
-                     *(_ci([o.quality_sampled[k] for o in w]) for k in range(len(SAMPLING_PHASES)))))
+                     *(_ci([o.quality_sampled[k] for o in w])
+                       for k in range(len(SAMPLING_PHASES)))))
 
-    def order(get: object) -> str:
-        g = get  # type: ignore[assignment]
+    def order(g: Callable[[Outcome], float]) -> str:
         inc = fraction([g(c) > g(u) for c, u in zip(r.walks["incline"], r.walks["uneven"],
-                                                      strict=True)])  # type: ignore[operator]
+                                                      strict=True)])
         full = fraction([
-            g(f) > g(d) > g(c) > g(u)  # type: ignore[operator]
+            g(f) > g(d) > g(c) > g(u)
             for f, d, c, u in zip(*(r.walks[t] for t in TERRAINS), strict=True)
         ])
         return f"incline > uneven on {inc.format()}; flat > decline > incline > uneven on " \
@@ -173,7 +174,9 @@ def _learning_section(r: Results) -> list[Block]:
         _h2("Learning speed: one-step Sarsa, Sarsa(λ) and refinement"),
         _p("Learning speed is the step after which the greedy IW interval never changes again "
            "(looked up on the grid in force, which refinement moves), beside the thesis's "
-           "\"about 200 learning steps\"."),
+           f"\"about 200 learning steps\", on flat ground, over the first "
+           f"{min(r.plan.learner_seeds, len(r.seeds))} seeds (each learner on the same "
+           "seeds)."),
         _table(*speed),
         _fig("learning-speed.png"),
         _p("With γ = 0.1 a Sarsa(λ) trace decays by γλ per step: at λ = 0.9 by 0.09, so a "
@@ -205,9 +208,12 @@ def build(r: Results, folder: Path) -> Report:
     plan = r.plan
     blocks = [
         _h1("Thesis chapter 6, reproduced on the kinematic stub"),
-        _p(f"{len(seeds)} verification seeds ({seeds[0]}–{seeds[-1]}); the constants were "
-           f"developed on seeds {DEVELOPMENT_SEEDS[0]}–{DEVELOPMENT_SEEDS[-1]}, which no "
-           f"figure here uses. {len(outs)} runs on {r.where} in {r.wall_s:.0f} s; fourphase "
+        _p((f"{len(seeds)} verification seeds ({seeds[0]}–{seeds[-1]}); the constants were "
+            f"developed on seeds {DEVELOPMENT_SEEDS[0]}–{DEVELOPMENT_SEEDS[-1]}, which no "
+            f"figure here uses." if seeds[0] not in DEVELOPMENT_SEEDS else
+            f"**{len(seeds)} development seeds ({seeds[0]}–{seeds[-1]})**: the constants "
+            f"were tuned on these seeds, so this report is not evidence.")
+           + f" {len(outs)} runs on {r.where} in {r.wall_s:.0f} s; fourphase "
            f"{_revision()}, Python {platform.python_version()}. Digest of all runs: "
            f"`{digest[:16]}`." + (" **Quick run** (short runs, few seeds: the figures "
                                   "are not the thesis's lengths)." if plan.quick else "")),

@@ -174,11 +174,12 @@ class DaskRunner(Runner):
     def __init__(self, address: str, *, timeout_s: float = 10.0) -> None:
         addr = parse_dask_address(address)
         try:
-            from distributed import Client
+            import distributed
         except ImportError as exc:  # pragma: no cover - a dependency of the package
             raise ExperimentError("--dask needs the 'distributed' package") from exc
+        self._dist: Any = distributed  # (its API is untyped)
         try:
-            self._client = Client(addr, timeout=timeout_s, set_as_default=False)
+            self._client: Any = self._dist.Client(addr, timeout=timeout_s, set_as_default=False)
         except (OSError, TimeoutError) as exc:
             raise ExperimentError(
                 f"cannot reach the Dask scheduler at {addr} within {timeout_s:g} s: {exc}"
@@ -205,9 +206,9 @@ class DaskRunner(Runner):
     def _stream(
         self, todo: list[Task], follow_up: FollowUp | None, bar: Any
     ) -> Iterable[Outcome]:
-        from distributed import as_completed
-
-        futures = as_completed([self._client.submit(execute, t, pure=False) for t in todo])
+        submit = self._client.submit
+        futures = self._dist.as_completed([submit(execute, t, pure=False) for t in todo],
+                                          loop=self._client.loop)
         for fut in futures:
             try:
                 outcome = fut.result()

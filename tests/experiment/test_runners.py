@@ -1,0 +1,128 @@
+"""The runners give the same outcomes wherever a run ran; bad options fail in one line.
+
+The Dask tests start a ``distributed.LocalCluster`` bound to loopback (marker
+``experiment``).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from gateway.cli import main as fourphase
+from replay.exceptions import ExperimentError
+from replay.experiment.plan import LIMITS, LimitSearch, Plan
+from replay.experiment.runner import (
+    DaskRunner,
+    PoolRunner,
+    SerialRunner,
+    make_runner,
+    parse_dask_address,
+)
+from replay.experiment.tasks import Task
+
+TASKS = [
+    Task("terrain", "flat", 101, 12),
+    Task("terrain", "uneven", 102, 12),
+    Task("learn", "incline", 101, 15, learn=True),
+    Task("learner", "flat", 103, 15, learn=True, learner=(("trace_lambda", 0.9),)),
+]
+
+
+def digests(outcomes: list) -> dict[Task, str]:  # type: ignore[type-arg]
+    return {o.task: o.digest for o in outcomes}
+
+
+@pytest.fixture(scope="module")
+def in_process() -> dict[Task, str]:
+    return digests(SerialRunner().run(TASKS, progress=False))
+
+
+def test_a_local_pool_gives_the_runs_of_this_process_bit_for_bit(
+    in_process: dict[Task, str],
+) -> None:
+    with PoolRunner(2) as pool:
+        assert digests(pool.run(TASKS, progress=False)) == in_process
+
+
+@pytest.mark.experiment
+def test_a_dask_local_cluster_gives_the_runs_of_this_process_bit_for_bit(
+    in_process: dict[Task, str],
+) -> None:
+    from distributed import LocalCluster
+
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
+                      dashboard_address=None) as cluster:
+        assert cluster.scheduler_address.startswith("tcp://127.0.0.1:")
+        with DaskRunner(cluster.scheduler_address) as runner:
+            assert runner.workers == 2
+            assert digests(runner.run(TASKS, progress=False)) == in_process
+
+
+def test_follow_ups_run_as_their_runs_finish_and_a_search_halves_its_bracket() -> None:
+    plan = Plan(seeds=(101,), limit_cycles=12, bisection_steps=2)
+    search = LimitSearch(plan)
+    first = [t for t in plan.tasks() if t.group.startswith("limit:")]
+    assert {t.group for t in first} == {f"limit:{lim.name}" for lim in LIMITS}
+    out = SerialRunner().run(first, search, progress=False)
+    # the top of the range; if it is not walked, two halvings
+    assert len(out) == sum(1 if b.top_walked else 3 for b in search.state.values())
+    assert not all(b.top_walked for b in search.state.values())
+    for b in search.state.values():
+        if not b.top_walked:
+            assert len(b.probes) == 3 and b.lo <= b.estimate <= b.hi
+            assert b.hi - b.lo == pytest.approx((b.limit.hi - b.limit.lo) / 4, abs=0.02)
+
+
+@pytest.mark.parametrize("address", ["localhost", "tcp://", "http://1.2.3.4:80", "h:0",
+                                     "h:99999"])
+def test_a_malformed_dask_address_is_refused(address: str) -> None:
+    with pytest.raises(ExperimentError, match="scheduler address"):
+        parse_dask_address(address)
+
+
+def test_a_dask_address_without_a_scheme_is_tcp() -> None:
+    assert parse_dask_address("127.0.0.1:8786") == "tcp://127.0.0.1:8786"
+
+
+def test_an_unreachable_dask_scheduler_is_reported_not_waited_for() -> None:
+    with pytest.raises(ExperimentError, match="cannot reach the Dask scheduler"):
+        DaskRunner("tcp://127.0.0.1:9", timeout_s=1.0)
+
+
+def test_workers_and_dask_together_are_refused() -> None:
+    with pytest.raises(ExperimentError, match="not both"):
+        make_runner(2, "tcp://127.0.0.1:8786")
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--seeds", "0"], "--seeds must be within 1..100"),
+        (["--seeds", "101"], "--seeds must be within 1..100"),
+        (["--seed-set", "development", "--seeds", "11"], "within 1..10"),
+        (["--workers", "0"], "--workers must be at least 1"),
+        (["--dask", "nowhere"], "expected a scheduler address"),
+        (["--dask", "tcp://127.0.0.1:9"], "cannot reach the Dask scheduler"),
+    ],
+)
+def test_bad_experiment_options_fail_in_one_line_without_a_traceback(
+    argv: list[str], message: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    code = fourphase(["experiment", "thesis", "--quick", "--no-progress",
+                      "--out", str(tmp_path / "r"), *argv])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert message in err and "Traceback" not in err
+    assert len(err.strip().splitlines()) == 1
+
+
+def test_an_unwritable_report_folder_is_refused(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    blocker = tmp_path / "file"
+    blocker.write_text("not a folder")
+    code = fourphase(["experiment", "thesis", "--quick", "--out", str(blocker / "r")])
+    err = capsys.readouterr().err
+    assert code == 2 and "cannot write the report to --out" in err and "Traceback" not in err
