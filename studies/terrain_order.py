@@ -26,30 +26,28 @@ which observations the configurations that reach the target break::
 (object heights, edge drape, density, lane width, sizes), which the thesis describes only
 as "books and irregular articles ... under the carpet", at most 31 mm high.
 
-A configuration is applied by setting module constants in a worker process for one run and
-restoring them afterwards (the model reads them at run time), and the gait keys through a
-modified robot description.  Each configuration takes 12 runs (≈ 3-4 s on 2 cores).
+A configuration is a task of the experiment's runner (``replay.experiment``) with its
+constants: the worker sets the module constants for that one run and restores them
+afterwards (the model reads them at run time), and the gait keys go through a modified
+robot description.  Each configuration takes 12 runs (≈ 3-4 s on 2 cores).
 """
 
 from __future__ import annotations
 
 import argparse
 import csv
-import dataclasses
-import importlib
 import random
 import sys
 import time
 from collections import Counter
 from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
-from types import ModuleType
 from typing import TextIO
 
-from gateway.robot import load_robot
-from hil.closed_loop import run
+from replay.experiment.runner import make_runner
+from replay.experiment.tasks import Outcome as ExperimentOutcome
+from replay.experiment.tasks import Task, execute
 
 TERRAINS = ("flat", "decline", "incline", "uneven")
 SEEDS = (1, 2, 3)
@@ -86,14 +84,6 @@ FLOOR_PARAMETERS: tuple[tuple[str, str, float, float], ...] = (
     ("terrain", "_SIDE_MIN_M", 0.05, 0.20),
     ("terrain", "_SIDE_SPAN_M", 0.02, 0.20),
 )
-#: where a constant lives
-MODULES = {
-    "robot": "hil.model.robot",
-    "body": "hil.model.body",
-    "cylinders": "hil.model.cylinders",
-    "sensors": "hil.model.sensors",
-    "terrain": "hil.terrain",
-}
 
 Config = dict[str, float]  #: "where.name" -> value
 
@@ -110,44 +100,18 @@ class Outcome:
     falls: int
 
 
+def _task(config: Config, terrain: str, seed: int, index: int = 0) -> Task:
+    return Task("terrain-order", terrain, seed, CYCLES, label=str(index),
+                constants=tuple(config.items()))
+
+
+def _outcome(o: ExperimentOutcome) -> Outcome:
+    return Outcome(o.quality_tick, o.speed_m_min, o.share(5), o.share(6), o.share(7), o.falls)
+
+
 def walk(config: Config, terrain: str, seed: int) -> Outcome:
     """Run one terrain and seed under ``config``, leaving every constant as it was."""
-    saved: list[tuple[ModuleType, str, object]] = []
-    gait: dict[str, float] = {}
-    try:
-        for key, value in config.items():
-            where, name = key.split(".")
-            if where == "gait":
-                gait[name] = value
-                continue
-            if where not in MODULES:
-                raise KeyError(f"unknown place {where!r} of a constant: {sorted(MODULES)}")
-            module = importlib.import_module(MODULES[where])
-            if not hasattr(module, name):
-                raise KeyError(f"{MODULES[where]} has no constant {name}")
-            saved.append((module, name, getattr(module, name)))
-            setattr(module, name, value)
-        robot = load_robot()
-        if gait:
-            robot = dataclasses.replace(robot, gait=dataclasses.replace(robot.gait, **gait))
-        r = run(terrain, cycles=CYCLES, seed=seed, robot=robot)
-    finally:
-        for mod, const, old in reversed(saved):
-            setattr(mod, const, old)
-    counts = r.counts()
-    n = 4 * r.n_ticks
-
-    def share(name: str) -> float:
-        return sum(c.get(name, 0) for c in counts.values()) / n
-
-    return Outcome(
-        r.walking_quality, r.speed_m_min, share("Stand"), share("Balance"), share("LegDown"),
-        r.falls,
-    )
-
-
-def _walk_task(args: tuple[Config, str, int]) -> Outcome:
-    return walk(*args)
+    return _outcome(execute(_task(config, terrain, seed)))
 
 
 Runs = dict[tuple[str, int], Outcome]
@@ -254,26 +218,37 @@ def draw(
 
 
 def study(configs: list[Config], workers: int, out: TextIO = sys.stdout) -> list[Verdict]:
-    """Walk every configuration on the four terrains and seeds; print progress and verdicts."""
-    tasks = [(c, t, s) for c in configs for t in TERRAINS for s in SEEDS]
+    """Walk every configuration on the four terrains and seeds; print progress and verdicts.
+
+    The runs go through the experiment's runner (``replay.experiment.runner``, a local pool
+    of ``workers`` processes), each a task with its constants; the verdicts are printed in
+    the order of the configurations once all their runs are in.
+    """
+    tasks = [_task(c, t, s, i) for i, c in enumerate(configs) for t in TERRAINS for s in SEEDS]
     per = len(TERRAINS) * len(SEEDS)
-    verdicts: list[Verdict] = []
+    got: dict[int, dict[tuple[str, int], Outcome]] = {}
+    verdicts: dict[int, Verdict] = {}
     t0 = time.monotonic()
-    with ProcessPoolExecutor(max_workers=workers) as pool:
-        it = pool.map(_walk_task, tasks, chunksize=1)
-        for i in range(len(configs)):
-            runs = {(t, s): next(it) for t in TERRAINS for s in SEEDS}
-            v = judge(runs)
-            verdicts.append(v)
+    done = 0
+
+    def follow(o: ExperimentOutcome) -> tuple[Task, ...]:
+        nonlocal done
+        i = int(o.task.label)
+        runs = got.setdefault(i, {})
+        runs[o.task.terrain, o.task.seed] = _outcome(o)
+        if len(runs) == per:
+            v = verdicts[i] = judge(runs)
+            done += 1
             gaps = " ".join(f"{g:+5.1f}" for g in v.gaps)
-            print(
-                f"[{i + 1}/{len(configs)} {time.monotonic() - t0:5.0f} s] incline - uneven "
-                f"{gaps} | broken: {', '.join(v.broken) or 'none'}",
-                file=out,
-                flush=True,
-            )
-    assert len(verdicts) * per == len(tasks)
-    return verdicts
+            print(f"[{done}/{len(configs)} {time.monotonic() - t0:5.0f} s] config {i + 1}: "
+                  f"incline - uneven {gaps} | broken: {', '.join(v.broken) or 'none'}",
+                  file=out, flush=True)
+        return ()
+
+    with make_runner(workers) as runner:
+        runner.run(tasks, follow, progress=False)
+    assert len(verdicts) == len(configs)
+    return [verdicts[i] for i in range(len(configs))]
 
 
 def summarise(verdicts: list[Verdict], out: TextIO = sys.stdout) -> None:

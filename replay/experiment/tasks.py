@@ -18,16 +18,21 @@ Walking quality, three readings of the thesis's P = Σ(Forward + Backward) / Σ(
 
 from __future__ import annotations
 
+import importlib
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
+from types import ModuleType
 
 import numpy as np
 import numpy.typing as npt
 
-from gateway.robot import load_robot
+from gateway.robot import RobotDescription, load_robot
 from hil.analysis import cycle_codes
 from hil.closed_loop import RunResult, run
 
 __all__ = [
+    "CONSTANT_PLACES",
     "SAMPLING_PHASES",
     "Outcome",
     "Task",
@@ -42,6 +47,15 @@ SAMPLING_PHASES: tuple[float, ...] = (0.05, 0.15, 0.25, 0.35, 0.45, 0.55, 0.65, 
 #: cycles skipped at the start of the per-tick excerpt (the robot finding its feet)
 EXCERPT_FROM_CYCLE = 12
 EXCERPT_CYCLES = 20
+#: where a constant of :attr:`Task.constants` lives: "robot.SLOPE_LOAD" is
+#: ``hil.model.robot.SLOPE_LOAD``; "gait.push_rate" is a key of the robot description
+CONSTANT_PLACES = {
+    "robot": "hil.model.robot",
+    "body": "hil.model.body",
+    "cylinders": "hil.model.cylinders",
+    "sensors": "hil.model.sensors",
+    "terrain": "hil.terrain",
+}
 
 
 @dataclass(frozen=True)
@@ -61,6 +75,10 @@ class Task:
     learn: bool = False
     learner: tuple[tuple[str, float | bool], ...] = ()
     label: str = ""
+    #: model constants ("robot.SLOPE_LOAD") or gait keys ("gait.push_rate") changed for this
+    #: run only (studies of the constants, ``studies/terrain_order.py``); () for the model as
+    #: derived
+    constants: tuple[tuple[str, float], ...] = ()
 
     def describe(self) -> str:
         what = "learning" if self.learn else f"WCI {self.wci_ms or 500} ms"
@@ -81,6 +99,8 @@ class Outcome:
     falls: int
     wci_ms: int  #: the fixed interval, or the learned one (greedy IW action)
     shares: tuple[float, ...]  #: fraction of all leg-ticks per table 6.1 code, shape (9,)
+    #: per leg (LF RF LB RB), fraction of its ticks per code, shape (4, 9)
+    leg_shares: tuple[tuple[float, ...], ...]
     quality_tick: float
     quality_priority: float
     quality_sampled: tuple[float, ...]  #: per SAMPLING_PHASES, shape (len(SAMPLING_PHASES),)
@@ -133,13 +153,45 @@ def settling_step(greedy_ms: npt.ArrayLike) -> int:
     return 1 if changed.size == 0 else int(changed[-1]) + 2
 
 
+@contextmanager
+def constants_applied(constants: tuple[tuple[str, float], ...]) -> Iterator[RobotDescription]:
+    """Set the module constants for the duration (restored after, whatever happens); yield
+    the robot description with the gait keys changed.
+
+    Raises
+    ------
+    KeyError
+        A constant in an unknown place or one its module does not have (nothing is left
+        changed).
+    """
+    saved: list[tuple[ModuleType, str, object]] = []
+    gait: dict[str, float] = {}
+    try:
+        for key, value in constants:
+            where, name = key.split(".")
+            if where == "gait":
+                gait[name] = value
+                continue
+            if where not in CONSTANT_PLACES:
+                raise KeyError(f"unknown place {where!r} of a constant: {sorted(CONSTANT_PLACES)}")
+            module = importlib.import_module(CONSTANT_PLACES[where])
+            if not hasattr(module, name):
+                raise KeyError(f"{CONSTANT_PLACES[where]} has no constant {name}")
+            saved.append((module, name, getattr(module, name)))
+            setattr(module, name, value)
+        yield load_robot().replace(gait=gait) if gait else load_robot()
+    finally:
+        for mod, const, old in reversed(saved):
+            setattr(mod, const, old)
+
+
 def execute(task: Task) -> Outcome:
     """Run one task in this process (what every worker calls)."""
-    robot = load_robot()
-    if task.learner:
-        robot = robot.replace(learner=dict(task.learner))
-    r: RunResult = run(task.terrain, cycles=task.cycles, wci_ms=task.wci_ms, learn=task.learn,
-                       seed=task.seed, robot=robot)
+    with constants_applied(task.constants) as robot:
+        if task.learner:
+            robot = robot.replace(learner=dict(task.learner))
+        r: RunResult = run(task.terrain, cycles=task.cycles, wci_ms=task.wci_ms,
+                           learn=task.learn, seed=task.seed, robot=robot)
     steps = cycle_codes(r.codes, r.fired)
     counts = np.bincount(r.codes.astype(np.intp).ravel(), minlength=9)
     total = max(1, r.codes.size)
@@ -161,6 +213,11 @@ def execute(task: Task) -> Outcome:
         falls=r.falls,
         wci_ms=r.wci_ms,
         shares=tuple(float(c) / total for c in counts),
+        leg_shares=tuple(
+            tuple(float(c) / max(1, r.n_ticks) for c in np.bincount(
+                r.codes[:, leg].astype(np.intp), minlength=9))
+            for leg in range(4)
+        ),
         quality_tick=r.walking_quality,
         quality_priority=_walking(steps),
         quality_sampled=tuple(
