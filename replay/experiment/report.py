@@ -13,7 +13,9 @@ from __future__ import annotations
 import base64
 import hashlib
 import html
+import json
 import platform
+import statistics
 import subprocess
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -62,6 +64,7 @@ class Report:
     figures: dict[str, Path]
     verdicts: list[Verdict]
     digest: str  #: SHA-256 over every run's digest, in the report's fixed order
+    outcomes: list[Outcome]
 
 
 def _h1(t: str) -> Block:
@@ -159,11 +162,14 @@ def _learning_section(r: Results) -> list[Block]:
         rows.append((t, _ci([float(o.wci_ms) for o in ls], 1.0, 0),
                      f"{sum(o.wci_ms == 495 for o in ls)}/{len(ls)}",
                      _ci([final_q(o) for o in ls], 1.0, 2), _ci([o.iw_fraction for o in ls])))
-    speed: list[tuple[str, ...]] = [("learner", "greedy WCI settles for good after (steps)",
-                                     "settled by step 300", "learned WCI (ms)")]
+    speed: list[tuple[str, ...]] = [("learner", "settles for good after: mean [95 %] steps",
+                                     "median (min–max)", "settled by step 300",
+                                     "learned WCI (ms)")]
     for name, ls in r.learners.items():
         st = [float(o.settle_step or 0) for o in ls]
-        speed.append((name, _ci(st, 1.0, 0), fraction([s <= 300 for s in st]).format(),
+        speed.append((name, _ci(st, 1.0, 0),
+                      f"{statistics.median(st):.0f} ({min(st):.0f}–{max(st):.0f})",
+                      fraction([s <= 300 for s in st]).format(),
                       _ci([float(o.wci_ms) for o in ls], 1.0, 0)))
     return [
         _h2("Learning (6.3)"),
@@ -281,7 +287,7 @@ def build(r: Results, folder: Path) -> Report:
            "cycle states): the same task gives the same digest wherever it ran."),
         _table(("run", "digest"), *((o.task.describe(), f"`{o.digest[:16]}`") for o in outs)),
     ]
-    return Report(blocks, figs, verdicts, digest)
+    return Report(blocks, figs, verdicts, digest, outs)
 
 
 def _md(b: Block) -> str:
@@ -335,8 +341,31 @@ _CSS = ("body{font-family:sans-serif;max-width:1100px;margin:2em auto;line-heigh
         "th{background:#eee}img{max-width:100%}figcaption{font-style:italic}")
 
 
+def _figures_json(o: Outcome) -> dict[str, object]:
+    t = o.task
+    return {
+        "group": t.group, "terrain": t.terrain, "seed": t.seed, "cycles": t.cycles,
+        "wci_ms": t.wci_ms, "learn": t.learn, "learner": dict(t.learner), "label": t.label,
+        "digest": o.digest, "ticks": o.n_ticks, "distance_m": o.distance_m,
+        "speed_m_min": o.speed_m_min, "falls": o.falls, "learned_wci_ms": o.wci_ms,
+        "quality_tick": o.quality_tick, "quality_priority": o.quality_priority,
+        "quality_sampled": dict(zip(map(str, SAMPLING_PHASES), o.quality_sampled, strict=True)),
+        "shares": dict(zip(("none", "B1", "B2", "B3", "Forward", "Stand", "Balance",
+                            "LegDown", "Protect"), o.shares, strict=True)),
+        "iw_fraction": o.iw_fraction, "settle_step": o.settle_step,
+    }
+
+
 def write(report: Report, folder: Path) -> tuple[Path, Path]:
-    """``report.md`` (figures beside it) and the self-contained ``report.html``."""
+    """``report.md`` (figures beside it), the self-contained ``report.html``, and
+    ``results.json`` (every run's figures and digest, every verdict)."""
+    (folder / "results.json").write_text(json.dumps({
+        "digest": report.digest,
+        "verdicts": [{"claim": v.claim.key, "verdict": v.word, "seeds_holding": v.seeds.k,
+                      "seeds": v.seeds.n, "ours": v.ours, "source": v.claim.source}
+                     for v in report.verdicts],
+        "runs": [_figures_json(o) for o in report.outcomes],
+    }, indent=1, ensure_ascii=False), encoding="utf-8")
     md = folder / "report.md"
     md.write_text("\n".join(_md(b) for b in report.blocks), encoding="utf-8")
     page = folder / "report.html"
