@@ -3,6 +3,7 @@
 Run::
 
     .venv/bin/python bench/bench_experiment.py --seeds 20            # the 20-seed run
+    .venv/bin/python bench/bench_experiment.py --quick --rounds 3    # the CI's quick run
     .venv/bin/python bench/bench_experiment.py --dask-scaling        # 1, 2, 4 Dask workers
 
 The first runs the whole chapter-6 plan on the default local pool (every core) and prints
@@ -26,6 +27,21 @@ from replay.experiment.cli import run_thesis
 from replay.experiment.plan import Plan
 from replay.experiment.report import build, write
 from replay.experiment.runner import DaskRunner, make_runner
+
+
+def quick(rounds: int) -> None:
+    """The quick run (target: under a minute), ``rounds`` times: every wall time, the median."""
+    walls = []
+    for i in range(rounds):
+        with tempfile.TemporaryDirectory() as tmp:
+            t0 = time.monotonic()
+            with make_runner() as runner:
+                results = run_thesis(Plan.short(), runner, progress=False)
+            write(build(results, Path(tmp)), Path(tmp))
+            walls.append(time.monotonic() - t0)
+        print(f"round {i + 1}/{rounds}: experiment thesis --quick {walls[-1]:.1f} s", flush=True)
+    print(f"--quick: median {statistics.median(walls):.1f} s (min {min(walls):.1f}, max "
+          f"{max(walls):.1f}) over {rounds} rounds, report included")
 
 
 def full(seeds: int, out: Path | None) -> None:
@@ -81,6 +97,7 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, default=20, help="seeds of the full run")
     ap.add_argument("--out", type=Path, help="write the full run's report here")
     ap.add_argument("--dask-scaling", action="store_true", help="the 1 / 2 / 4 worker speed-up")
+    ap.add_argument("--quick", action="store_true", help="time the quick run")
     ap.add_argument("--scaling-seeds", type=int, default=2, help="seeds of each scaling run")
     ap.add_argument("--rounds", type=int, default=1, help="scaling rounds (order alternates)")
     args = ap.parse_args()
@@ -88,6 +105,8 @@ def main() -> None:
         ap.error("--seeds, --scaling-seeds and --rounds must be at least 1")
     if args.dask_scaling:
         scaling(args.scaling_seeds, args.rounds, (1, 2, 4))
+    elif args.quick:
+        quick(args.rounds)
     else:
         full(args.seeds, args.out)
 

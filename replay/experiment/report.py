@@ -101,7 +101,7 @@ def _revision() -> str:
 
 
 def _quality_section(r: Results) -> list[Block]:
-    head = ("terrain", "thesis", "per tick", "per step, assist first",
+    head = ("terrain (P, %)", "thesis", "per tick", "per step, assist first",
             *(f"sampled at φ = {ph}" for ph in SAMPLING_PHASES))
     rows = [head]
     for t in TERRAINS:
@@ -156,7 +156,7 @@ def _quality_section(r: Results) -> list[Block]:
 
 def _learning_section(r: Results) -> list[Block]:
     rows: list[tuple[str, ...]] = [("terrain", "learned WCI (ms)", "on 495 ms",
-                                    "max Q(IW, a) at the end", "cycles IW")]
+                                    "max Q(IW, a) at the end", "cycles IW (%)")]
     for t in TERRAINS:
         ls = r.learn[t]
         rows.append((t, _ci([float(o.wci_ms) for o in ls], 1.0, 0),
@@ -275,8 +275,8 @@ def build(r: Results, folder: Path) -> Report:
                  for lim in LIMITS)),
         _fig("limits.png"),
         _h2("The interval trade-off"),
-        _table(("WCI (ms)", "P per tick", "Stand", "assists (Balance, LegDown, Protect)",
-                "cycles IW"),
+        _table(("WCI (ms)", "P per tick (%)", "Stand (%)",
+                "assists: Balance, LegDown, Protect (%)", "cycles IW (%)"),
                *((str(w), _ci([o.quality_tick for o in os_]), _ci([o.share(5) for o in os_]),
                   _ci([o.share(6, 7, 8) for o in os_]), _ci([o.iw_fraction for o in os_]))
                  for w, os_ in r.sweep.items())),

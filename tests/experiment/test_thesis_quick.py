@@ -22,14 +22,11 @@ pytestmark = pytest.mark.experiment
 
 @pytest.fixture(scope="module")
 def report(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, float]:
+    # (its wall time is a benchmark's: bench/bench_experiment.py --quick)
     out = tmp_path_factory.mktemp("thesis")
     t0 = time.monotonic()
     assert fourphase(["experiment", "thesis", "--quick", "--no-progress", "--out", str(out)]) == 0
     return out, time.monotonic() - t0
-
-
-def test_the_quick_run_finishes_within_a_minute(report: tuple[Path, float]) -> None:
-    assert report[1] < 60.0
 
 
 def test_the_report_is_written_as_markdown_with_every_figure_beside_it(
