@@ -299,8 +299,10 @@ CLAIMS: tuple[Claim, ...] = (
           lambda r: "greedy interval settles for good after "
           + _mean([float(o.settle_step or 0) for o in r.learn["flat"]], digits=0, unit="steps"),
           lambda r, i: 133 <= (r.learn["flat"][i].settle_step or 0) <= 300,
-          "with ε = 0.3 the near-equal Q(IW, a) keep swapping the greedy action long after "
-          "200 steps"),
+          "on most seeds the greedy interval locks in within ≈ 20 steps: the first interval "
+          "sampled that gives IW cycles climbs toward +1.1 while the other, equally good ones are"
+          " each explored 3 % of the steps; on a few seeds one of them overtakes it after step "
+          "1000. Settling early here is committing among ties, not finding one optimum"),
     Claim("learning-order", "6.3.2", "learning quality (the optimal Q value) decreases flat > "
           "decline > incline > uneven", RESULT,
           lambda r: ", ".join(f"{t} " + _mean([final_q(o) for o in r.learn[t]], digits=2)
@@ -313,20 +315,24 @@ CLAIMS: tuple[Claim, ...] = (
           calibration("robot.SLOPE_LOAD = 5.3 is set so that the stance legs stall near 5°"),
           lambda r: _limit_text(r, "incline"),
           lambda r, i: _limit_ok(r, "incline", i, 5.1),
-          "with the walking criterion of the search (≥ 0.65 m/min) the stalling legs still "
-          "creep up slopes past the thesis's limit, or stop before it"),
+          "the stalled legs still creep up a little past the limit on some seeds, or stop a "
+          "little before it"),
     Claim("limit-decline", "6.2.2", "\"walk down a decline of up to 8.3 degrees, being limited "
           "by … the balance sensor\"", RESULT,
           lambda r: _limit_text(r, "decline"),
           lambda r, i: _limit_ok(r, "decline", i, 8.3),
-          "the 10° switches' Protect and the 5° switches' Balance take over nearer or "
-          "farther than 8.3°"),
+          "past ≈ 7.5° Balance and Protect hold ≈ 80 % of the leg-ticks (P ≈ 10 %), as the "
+          "thesis's \"limited by the balance sensor\", but the robot still creeps down at ≥ 0.65 "
+          "m/min to ≈ 9°; progress is not monotone in the slope near the limit (falls come and "
+          "go), so a bracket is one of several crossings"),
     Claim("limit-obstacles", "6.2.2", "\"obstacles of a maximum height of 65 mm\"",
           calibration("the foot lift (α β from 0.6 to 0.3) is set to 68 mm"),
           lambda r: _limit_text(r, "obstacles"),
           lambda r, i: _limit_ok(r, "obstacles", i, 65.0),
-          "few of the sparse course's obstacles lie in a foot's path and a swinging foot "
-          "that meets a face is carried on through it: higher obstacles are walked too"),
+          "few of the sparse course's obstacles lie in a foot's path and a swinging foot that "
+          "meets a face is carried on through it, so higher obstacles are often walked; progress "
+          "is not monotone in the height (falls come and go), so a bracket is one of several "
+          "crossings"),
 )
 
 

@@ -17,7 +17,8 @@ at :data:`WALKS_M_MIN` or more (a tenth of the thesis's flat-ground 6-7 m/min) a
 at most :data:`WALKS_MAX_FALLS` time.  Each search first tries the top of its range (if
 that is walked the limit is reported as at least that), then halves the bracket
 ``bisection_steps`` times, assuming what is walked at one value is walked at every lower
-one; the limit is the bracket's middle, to ± half its width.
+one; the limit is the bracket's middle, to ± half its width.  (Near the limits progress is
+not monotone in the value: falls come and go; a bracket is then one crossing of several.)
 
 :func:`collect` groups the outcomes by part and seed, sorted, whatever order they came in.
 """

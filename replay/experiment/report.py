@@ -239,7 +239,10 @@ def build(r: Results, folder: Path) -> Report:
             "± 5 points; a limit within ± 10 %; \"about 200 steps\" within 133–300.",
             f"Limit searches: a terrain is walked when the robot advances at ≥ {WALKS_M_MIN} "
             f"m/min (a tenth of the thesis's 6–7 m/min on flat ground) and falls at most "
-            f"{WALKS_MAX_FALLS} time over the run; fixed before any search ran.",
+            f"{WALKS_MAX_FALLS} time over the run; fixed before any search ran. The bisection "
+            "assumes that what is walked at one value is walked at every lower one; near the "
+            "limits progress is not monotone (falls come and go), so a bracket is one crossing "
+            "of possibly several (results.json lists every probe).",
             "Means are over seeds with Student's t 95 % interval."))),
         _h2(f"The thesis beside ours ({n_hold} of {len(verdicts)} hold)"),
         summary,
