@@ -9,6 +9,8 @@ and the learned walking cycle interval.
 
 from __future__ import annotations
 
+import hashlib
+import struct
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import NamedTuple
@@ -71,6 +73,11 @@ class RunResult:
     cycles: int
     q: npt.NDArray[np.float64] | None = None
     cycle_states: tuple[int, ...] = field(default=())
+    #: when learning: Q(IW, a) after every learning step, shape (n_steps, n_actions)
+    q_iw_trace: npt.NDArray[np.float64] | None = None
+    #: when learning: the WCI (ms) of each action column at every step, shape
+    #: (n_steps, n_actions) (constant unless the grid is refined)
+    actions_trace: npt.NDArray[np.int32] | None = None
 
     @property
     def n_ticks(self) -> int:
@@ -94,6 +101,32 @@ class RunResult:
     def learned_wci_ms(self) -> int | None:
         """The WCI of the best action of the IW state, when learning (else None)."""
         return self.wci_ms if self.learning else None
+
+    def greedy_wci_trace(self) -> npt.NDArray[np.int32]:
+        """The greedy IW interval (ms) after every learning step, shape (n_steps,).
+
+        Looked up on the grid in force at that step (refinement moves it).
+        """
+        if self.q_iw_trace is None or self.actions_trace is None:
+            raise ClosedLoopError("the run did not learn: it has no learning trace")
+        best = np.argmax(self.q_iw_trace, axis=1)
+        return np.asarray(self.actions_trace[np.arange(len(best)), best], dtype=np.int32)
+
+    def digest(self) -> str:
+        """SHA-256 (hex) of everything the run produced: codes, firings, distance, falls, Q, states.
+
+        Two runs with the same digest walked bit for bit alike; the experiment report records
+        it for every run, so a figure cannot depend on where (which process, which machine)
+        a run ran.
+        """
+        h = hashlib.sha256()
+        h.update(np.ascontiguousarray(self.codes, dtype=np.int8).tobytes())
+        h.update(np.packbits(np.asarray(self.fired, dtype=bool)).tobytes())
+        h.update(struct.pack("<dqq", self.distance_m, self.falls, self.n_ticks))
+        if self.q is not None:
+            h.update(np.ascontiguousarray(self.q, dtype="<f8").tobytes())
+        h.update(bytes(self.cycle_states))
+        return h.hexdigest()
 
     def counts(self) -> dict[str, dict[str, int]]:
         """Ticks spent in each behaviour, per leg: ``{leg: {code name: ticks}}``."""
@@ -186,50 +219,63 @@ def run(
     # dataclass is slow); ``keep`` holds the objects so that their ids stay theirs.
     drive_of_id: dict[int, float] = {}
     keep: list[Valve] = []
-    codes: list[tuple[int, int, int, int]] = []
-    fired: list[bool] = []
+    drive_get = drive_of_id.__getitem__
+    codes = bytearray()  # 4 codes per tick (int8 0..8)
+    fired = bytearray()  # 1 per tick
     fires = 0
     t = 0
     k = 0
     sense = model.sense
     advance = model.advance
     step = ctrl.step
+    command = ctrl.command
+    cpp = ctrl.cpp
+    learner = ctrl.learner
+    q_trace: list[list[float]] = []  # Q(IW, ·) after each learning step
+    grid_trace: list[tuple[int, ...]] = []
     while k != max_ticks:
         adc, di = sense()
         state = SimState(k, t, adc, di)
-        res = step(state)
-        obs = res.observation
-        if obs.cpp_fired:
+        if on_step is None:
+            cmd = command(state)
+            res = None
+        else:
+            res = step(state)
+            cmd = res.command
+        cpp_fired = cpp.fired
+        if cpp_fired:
             fires += 1
+            if learn and fires > 1 and len(learner.history) > len(q_trace):
+                q_trace.append(learner.q[IW].tolist())
+                grid_trace.append(learner.actions_ms)
             if fires == max_fires:
                 break
-        cmd = res.command
         try:
-            drive = [drive_of_id[id(v)] for v in cmd]
+            drive = list(map(drive_get, map(id, cmd)))
         except KeyError:
             for v in cmd:
                 if id(v) not in drive_of_id:
                     keep.append(v)
                     drive_of_id[id(v)] = _SIGN[v.mode] * v.duty
-            drive = [drive_of_id[id(v)] for v in cmd]
+            drive = list(map(drive_get, map(id, cmd)))
         t += tick_us
         advance(t, drive)
-        lf, rf, lb, rb = obs.legs
-        codes.append((lf.code, rf.code, lb.code, rb.code))
-        fired.append(obs.cpp_fired)
-        if on_step is not None:
+        codes.extend(ctrl.codes)
+        fired.append(cpp_fired)
+        if res is not None:
+            assert on_step is not None
             on_step(state, res, model)
         k += 1
     q = np.array(ctrl.learner.q, dtype=np.float64) if learn else None
     wci = ctrl.wci_ms
-    if q is not None:  # the greedy action of the IW state
-        wci = robot.learner.action_ms(int(np.argmax(q[IW])))
+    if q is not None:  # the greedy action of the IW state, on the grid it was learned on
+        wci = ctrl.learner.actions_ms[int(np.argmax(q[IW]))]
     return RunResult(
         terrain=terr.name,
         seed=seed,
         tick_hz=robot.tick_hz,
-        codes=np.array(codes, dtype=np.int8).reshape(-1, 4),
-        fired=np.array(fired, dtype=bool),
+        codes=np.frombuffer(bytes(codes), dtype=np.int8).reshape(-1, 4).copy(),
+        fired=np.frombuffer(bytes(fired), dtype=np.bool_).copy(),
         distance_m=model.distance_m,
         falls=model.falls,
         wci_ms=wci,
@@ -237,5 +283,9 @@ def run(
         cycles=max(0, fires - 1),
         q=q,
         cycle_states=tuple(ctrl.cycle_states),
+        q_iw_trace=np.array(q_trace, dtype=np.float64).reshape(-1, len(ctrl.learner.actions_ms))
+        if learn else None,
+        actions_trace=np.array(grid_trace, dtype=np.int32).reshape(-1, len(ctrl.learner.actions_ms))
+        if learn else None,
     )
 

@@ -39,3 +39,8 @@ class TraceError(ReplayError):
 
 class CheckError(ReplayError):
     """``fourphase check`` cannot run (no session, a bad option, an unknown property)."""
+
+
+class ExperimentError(ReplayError):
+    """An experiment cannot run as asked: a bad option, an unwritable output folder, an
+    unreachable Dask scheduler, a run that failed in a worker."""

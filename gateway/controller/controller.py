@@ -60,7 +60,9 @@ class StepResult:
 class _LegIO:
     """Precomputed channel numbers and calibration of one leg (hot-path constants)."""
 
-    __slots__ = ("adc", "foot", "high", "low", "name", "p0", "p1", "valves", "x_min", "x_scale")
+    __slots__ = (
+        "adc", "cal", "foot", "high", "low", "name", "p0", "p1", "valves", "x_min", "x_scale"
+    )
 
     def __init__(self, robot: RobotDescription, i: int) -> None:
         leg = robot.legs[i]
@@ -79,6 +81,18 @@ class _LegIO:
         lr_low, lr_high = (2, 3) if leg.side == "left" else (3, 2)
         self.low = (fb_low, lr_low)
         self.high = (fb_high, lr_high)
+        #: the hot path's constants in one tuple: A/D channels, raw minima, 1 / spans of
+        #: α β γ δ, the swing's linear form, the foot bit
+        self.cal: tuple[int, int, int, int, float, float, float, float, float, float, float,
+                        float, float, float, int] = (
+            *self.adc, *self.x_min, *self.x_scale, self.p0, self.p1, self.foot
+        )  # type: ignore[assignment]
+
+    def corner(self, sides: tuple[bool, bool, bool, bool]) -> int:
+        """+1 if this leg's corner is low, -1 if high, 0 if level or ambiguous."""
+        lo, hi = self.low, self.high
+        score = sides[lo[0]] + sides[lo[1]] - sides[hi[0]] - sides[hi[1]]
+        return 1 if score > 0 else -1 if score < 0 else 0
 
 
 class Controller:
@@ -135,6 +149,13 @@ class Controller:
         self._stall_move = robot.gait.stall_move
         self._lock = Valve(ValveMode.LOCK, 0)
         self._n_adc = 1 + max(a for io in self._io for a in io.adc)
+        #: the valve channels are LF α β γ δ, RF …, LB …, RB … (0..15): the command is the
+        #: four legs' outputs end to end
+        self._canonical = tuple(v for io in self._io for v in io.valves) == tuple(
+            range(N_VALVES)
+        )
+        #: tilt bits of STATE.di -> each leg's corner sign (a function of the switches alone)
+        self._corners: dict[int, tuple[int, ...]] = {}
         self.reset()
 
     # ------------------------------------------------------------------ state
@@ -150,6 +171,9 @@ class Controller:
         self._tilt_since = -1
         self._wci_ms = self.learner.wci_ms if self.learning else self.fixed_wci_ms
         self._cmd: list[Valve] = [self._lock] * N_VALVES
+        lock4 = (self._lock,) * 4
+        #: each leg's last output (α, β, γ, δ), LF RF LB RB
+        self._outs: list[tuple[Valve, ...]] = [lock4] * len(self.legs)
         self._obs_cache: tuple[dict[tuple[object, ...], LegObservation], ...] = tuple(
             {} for _ in self.legs
         )
@@ -162,6 +186,10 @@ class Controller:
         self.cycle_states: list[int] = []  #: IW / NIW of every completed cycle
         self._state_name: str | None = None
         self._reward: int | None = None
+        self._q_changed = False
+        self._last_seq_value = 0
+        #: the table 6.1 code of each leg (LF RF LB RB) after the last step
+        self.codes: list[int] = [0, 0, 0, 0]
 
     @property
     def wci_ms(self) -> int:
@@ -219,6 +247,42 @@ class Controller:
     # ------------------------------------------------------------------ the step
     def step(self, state: SensorState) -> StepResult:
         """Answer one STATE sample with the command and the observation."""
+        cmd = self.command(state)
+        learning = self.learning
+        lrn = self.learner
+        obs_legs = []
+        for sub, ctx, io, cache in zip(
+            self.legs, self.contexts, self._io, self._obs_cache, strict=True
+        ):
+            ex = sub.executor
+            prog = ex.program
+            key = (sub.active, prog, ex.index, ctx.phase, sub.fired)
+            lo_obs = cache.get(key)
+            if lo_obs is None:
+                lo_obs = cache[key] = self._leg_observation(io.name, sub, prog, ctx.phase)
+            obs_legs.append(lo_obs)
+        obs = Observation(
+            self.tick,
+            self._last_seq_value,
+            tuple(obs_legs),
+            self.cpp.fired,
+            self.cpp.pss,
+            self._wci_ms,
+            self._state_name,
+            lrn.action if learning else None,
+            self._reward,
+            tuple(tuple(row) for row in lrn.q.tolist()) if self._q_changed else None,
+        )
+        return StepResult(cmd, obs)
+
+    def command(self, state: SensorState) -> tuple[Valve, ...]:
+        """:meth:`step` without building the observation: the 16-channel command only.
+
+        The same work as :meth:`step` (which calls it), for callers that need only the
+        command and the behaviour codes (the in-process closed loop): afterwards
+        :attr:`codes` holds the table 6.1 code of each leg (LF RF LB RB) and
+        ``cpp.fired`` whether the CPP fired.
+        """
         seq = state.sample_seq
         last = self._last_seq
         if last is None:
@@ -241,9 +305,8 @@ class Controller:
         self.tick = now
 
         # ---- tilt switches, Protect's trigger
-        m = self._side_masks
-        sides = (di & m[0] != 0, di & m[1] != 0, di & m[2] != 0, di & m[3] != 0)
-        tilt = (di & self._tilt_any) != 0
+        tbits = di & self._tilt_any
+        tilt = tbits != 0
         if tilt:
             if self._tilt_since < 0:
                 self._tilt_since = now
@@ -251,61 +314,57 @@ class Controller:
         else:
             self._tilt_since = -1
             protect = False
+        corners = self._corners.get(tbits)
+        if corners is None:
+            m = self._side_masks
+            sides = (di & m[0] != 0, di & m[1] != 0, di & m[2] != 0, di & m[3] != 0)
+            corners = self._corners[tbits] = tuple(io.corner(sides) for io in self._io)
 
         # ---- CPP and learner
         fired = self.cpp.tick(now)
         q_changed = self._on_fire(now) if fired else False
 
         # ---- the four Subsumption objects
-        cmd = self._cmd
+        outs = self._outs
         stall_move = self._stall_move
         lock = ValveMode.LOCK
 
-        obs_legs = []
+        codes: list[int] = []
         walk = 0
         assist = False
-        for sub, ctx, io, cache, counts in zip(
-            self.legs, self.contexts, self._io, self._obs_cache, self.leg_counts, strict=True
+        for i, (sub, ctx, io, counts) in enumerate(
+            zip(self.legs, self.contexts, self._io, self.leg_counts, strict=True)
         ):
-            ai, xm, xs = io.adc, io.x_min, io.x_scale
-            a = (adc[ai[0]] - xm[0]) * xs[0]
-            b = (adc[ai[1]] - xm[1]) * xs[1]
-            g = (adc[ai[2]] - xm[2]) * xs[2]
-            d = (adc[ai[3]] - xm[3]) * xs[3]
+            ia, ib, ig, id_, ma, mb, mg, md, ka, kb, kg, kd, p0, p1, foot = io.cal
+            a = (adc[ia] - ma) * ka
+            b = (adc[ib] - mb) * kb
+            g = (adc[ig] - mg) * kg
+            d = (adc[id_] - md) * kd
             ctx.a = 0.0 if a < 0.0 else 1.0 if a > 1.0 else a
             ctx.b = 0.0 if b < 0.0 else 1.0 if b > 1.0 else b
             ctx.g = g = 0.0 if g < 0.0 else 1.0 if g > 1.0 else g
             ctx.d = 0.0 if d < 0.0 else 1.0 if d > 1.0 else d
-            ctx.p = p = io.p0 + io.p1 * g
+            ctx.p = p = p0 + p1 * g
             dp = p - ctx.p_ref
             if dp > stall_move or dp < -stall_move:
                 ctx.p_ref = p
                 ctx.still = 0
-            elif cmd[io.valves[2]].mode is not lock:
+            elif outs[i][2].mode is not lock:
                 # Only the ticks γ was driven (last tick's command) count toward a stall:
                 # a push held by its pace or interrupted by Balance / LegDown is not weak.
                 ctx.still += dt
             ctx.pushed += dt
-            ctx.foot = (di & io.foot) != 0
+            ctx.foot = (di & foot) != 0
             ctx.tilt = tilt
-            lo, hi = io.low, io.high
-            score = sides[lo[0]] + sides[lo[1]] - sides[hi[0]] - sides[hi[1]]
-            ctx.corner = 1 if score > 0 else -1 if score < 0 else 0
+            ctx.corner = corners[i]
             ctx.protect = protect
 
-            out = sub.step(ctx, now)
-            v = io.valves
-            cmd[v[0]], cmd[v[1]], cmd[v[2]], cmd[v[3]] = out
+            outs[i] = sub.step(ctx, now)
 
-            active = sub.active
-            ex = sub.executor
-            prog = ex.program
-            key = (active, prog, ex.index, ctx.phase, sub.fired)
-            lo_obs = cache.get(key)
-            if lo_obs is None:
-                lo_obs = cache[key] = self._leg_observation(io.name, sub, prog, ctx.phase)
-            obs_legs.append(lo_obs)
-            code = lo_obs.code
+            # the table 6.1 code, as _leg_observation gives it
+            prog = sub.executor.program
+            code = 0 if prog is None or sub.active is None else prog.tag
+            codes.append(code)
             counts[code] += 1
             if 1 <= code <= 4:
                 walk += 1
@@ -315,22 +374,17 @@ class Controller:
         self._cycle_total += 4
         if assist:
             self._cycle_assist = True
-
-        learning = self.learning
-        lrn = self.learner
-        obs = Observation(
-            now,
-            seq,
-            tuple(obs_legs),
-            fired,
-            self.cpp.pss,
-            self._wci_ms,
-            self._state_name,
-            lrn.action if learning else None,
-            self._reward,
-            tuple(tuple(row) for row in lrn.q.tolist()) if q_changed else None,
-        )
-        return StepResult(tuple(cmd), obs)
+        self.codes = codes
+        self._q_changed = q_changed
+        self._last_seq_value = seq
+        if self._canonical:
+            o0, o1, o2, o3 = outs
+            return o0 + o1 + o2 + o3
+        cmd = self._cmd
+        for io, out in zip(self._io, outs, strict=True):
+            v = io.valves
+            cmd[v[0]], cmd[v[1]], cmd[v[2]], cmd[v[3]] = out
+        return tuple(cmd)
 
     @staticmethod
     def _leg_observation(
