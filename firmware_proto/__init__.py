@@ -20,13 +20,10 @@ from firmware_proto.exceptions import (
     VersionMismatchError,
 )
 from firmware_proto.messages import *  # noqa: F403
-from firmware_proto.messages import SCHEMA_TEXT
-
-SCHEMA_HASH = crc32c(SCHEMA_TEXT.encode("ascii"))
-"""CRC-32C of :data:`SCHEMA_TEXT`; HELLO and CAPS carry it, the C firmware has it frozen."""
+from firmware_proto.schema import SCHEMA_HASH, SCHEMA_HASH_1_0, SCHEMA_HASHES, minor_of_hash
 
 __all__ = [
-    "MAX_ENCODED", "MAX_PAYLOAD", "MTU", "SCHEMA_HASH", "DecoderCounters", "Frame",
-    "FrameDecoder", "FrameError", "PayloadError", "ProtocolError", "VersionMismatchError",
-    "crc32c", "decode_frame", "encode",
+    "MAX_ENCODED", "MAX_PAYLOAD", "MTU", "SCHEMA_HASH", "SCHEMA_HASHES", "SCHEMA_HASH_1_0",
+    "DecoderCounters", "Frame", "FrameDecoder", "FrameError", "PayloadError", "ProtocolError",
+    "VersionMismatchError", "crc32c", "decode_frame", "encode", "minor_of_hash",
 ]

@@ -2,7 +2,8 @@
 
 Every message is a frozen dataclass with ``TYPE`` (its :class:`MsgType`) and a
 ``pack() -> bytes`` / ``unpack(payload) -> Self`` pair for its payload.  The frame
-header and CRC are added by :mod:`firmware_proto.codec`.
+header and CRC are added by :mod:`firmware_proto.codec`.  Protocol 1.1 adds GET_STATE,
+STATE_COMPACT and COUNTERS_EXT to the messages of 1.0 (spec.md 4, 7).
 
 Stdlib only.
 """
@@ -15,15 +16,40 @@ from enum import IntEnum, IntFlag
 from typing import ClassVar, Self
 
 from firmware_proto.exceptions import PayloadError
+from firmware_proto.fields import (
+    ADC10_SIZE,
+    LOCKED,
+    N_ADC,
+    N_VALVES,
+    Valve,
+    ValveMode,
+    pack_adc10,
+    pack_safe_modes,
+    pack_valves,
+    unpack_adc10,
+    unpack_safe_modes,
+    unpack_valves,
+    valve_digest,
+)
+from firmware_proto.schema import SCHEMA_TEXT, SCHEMA_TEXT_1_0
 
 PROTO_MAJOR = 1
-PROTO_MINOR = 0
+PROTO_MINOR = 1  #: the newest minor this package speaks; it speaks 1.0 too
 FRAME_VERSION = 1  #: the ``ver`` byte of every frame header
 
-N_VALVES = 16
-N_ADC = 16
 N_DI = 12
 ERROR_TEXT_MAX = 64
+CMD_AGE_UNKNOWN = 0xFFFF  #: STATE_COMPACT ``cmd_age_us``: 65535 us or more (saturated)
+
+__all__ = [
+    "ADC10_SIZE", "CMD_AGE_UNKNOWN", "ERROR_TEXT_MAX", "FRAME_VERSION", "LOCKED",
+    "MESSAGE_TYPES", "N_ADC", "N_DI", "N_VALVES", "PROTO_MAJOR", "PROTO_MINOR", "SCHEMA_TEXT",
+    "SCHEMA_TEXT_1_0", "Ack", "AckStatus", "Arm", "Caps", "Cmd", "Config", "Counters",
+    "CountersExt", "DeviceState", "Disarm", "Error", "ErrorCode", "Estop", "GetCounters",
+    "GetState", "Hello", "Message", "MsgType", "Ping", "Pong", "ResetCause", "State",
+    "StateCompact", "StateFlags", "Valve", "ValveMode", "pack_adc10", "pack_safe_modes",
+    "pack_valves", "unpack_adc10", "unpack_safe_modes", "unpack_valves", "valve_digest",
+]
 
 
 class MsgType(IntEnum):
@@ -37,26 +63,21 @@ class MsgType(IntEnum):
     CMD = 0x06
     PING = 0x07
     GET_COUNTERS = 0x08
+    GET_STATE = 0x09  #: 1.1
     CAPS = 0x81
     ACK = 0x82
     STATE = 0x83
     COUNTERS = 0x84
     PONG = 0x85
     ERROR = 0x86
-
-
-class ValveMode(IntEnum):
-    """Mode of one valve channel (a pair of coils: extend and contract)."""
-
-    LOCK = 0  #: both coils off; the closed-centre valve holds the cylinder
-    EXTEND = 1  #: extend coil driven at the channel's duty
-    CONTRACT = 2  #: contract coil driven at the channel's duty
+    STATE_COMPACT = 0x87  #: 1.1
+    COUNTERS_EXT = 0x88  #: 1.1
 
 
 class DeviceState(IntEnum):
     """The device state machine (spec.md, "Device state machine")."""
 
-    SAFE = 0  #: outputs in their safe modes; left only by HELLO (no session) or ARM
+    SAFE = 0  #: outputs in their safe modes; latched SAFE is left only by ARM or a HELLO
     CONFIGURED = 1  #: session open, streaming STATE, outputs safe
     ARMED = 2  #: applying CMDs
     STALE = 3  #: armed, but no valid CMD for T1: outputs held
@@ -100,72 +121,9 @@ class ErrorCode(IntEnum):
     BAD_VALUE = 7  #: a field out of range (e.g. a valve mode of 3)
 
 
-@dataclass(frozen=True, slots=True)
-class Valve:
-    """One channel's commanded or applied output."""
-
-    mode: ValveMode = ValveMode.LOCK
-    duty: int = 0  #: percent, 0..100
-
-
-LOCKED: tuple[Valve, ...] = tuple(Valve() for _ in range(N_VALVES))
-
 # Interned values so that decoding builds no new objects on the hot path.
-_VALVES: tuple[tuple[Valve, ...], ...] = tuple(
-    tuple(Valve(m, d) for d in range(101)) for m in ValveMode
-)
 _STATE_FLAGS: tuple[StateFlags, ...] = tuple(StateFlags(i) for i in range(256))
 _DEVICE_STATES: tuple[DeviceState, ...] = tuple(DeviceState)
-
-
-def pack_valves(valves: tuple[Valve, ...]) -> bytes:
-    """Pack 16 channels as ``modes u32`` (2 bits each, channel 0 in bits 0-1) + ``duty u8[16]``."""
-    if len(valves) != N_VALVES:
-        raise PayloadError(f"expected {N_VALVES} valve channels, got {len(valves)}")
-    modes = 0
-    for i, v in enumerate(valves):
-        if not 0 <= v.duty <= 100:
-            raise PayloadError(f"channel {i}: duty {v.duty} outside 0..100 %")
-        modes |= (int(v.mode) & 0x3) << (2 * i)
-    return struct.pack("<I", modes) + bytes(v.duty for v in valves)
-
-
-def unpack_valves(data: bytes) -> tuple[Valve, ...]:
-    """Inverse of :func:`pack_valves`; ``data`` is exactly 20 bytes."""
-    (modes,) = struct.unpack_from("<I", data)
-    table = _VALVES
-    try:
-        return tuple(
-            [table[(modes >> (2 * i)) & 0x3][data[4 + i]] for i in range(N_VALVES)]
-        )
-    except IndexError:
-        for i in range(N_VALVES):
-            if (modes >> (2 * i)) & 0x3 > 2:
-                raise PayloadError(
-                    f"channel {i}: valve mode {(modes >> (2 * i)) & 3} is not lock/extend/contract"
-                ) from None
-            if data[4 + i] > 100:
-                raise PayloadError(f"channel {i}: duty {data[4 + i]} outside 0..100 %") from None
-        raise
-
-
-def pack_safe_modes(modes: tuple[ValveMode, ...]) -> int:
-    if len(modes) != N_VALVES:
-        raise PayloadError(f"expected {N_VALVES} safe modes, got {len(modes)}")
-    word = 0
-    for i, m in enumerate(modes):
-        word |= (int(m) & 0x3) << (2 * i)
-    return word
-
-
-def unpack_safe_modes(word: int) -> tuple[ValveMode, ...]:
-    out = []
-    for i in range(N_VALVES):
-        m = (word >> (2 * i)) & 0x3
-        if m > 2:
-            raise PayloadError(f"channel {i}: safe mode {m} is not lock/extend/contract")
-        out.append(ValveMode(m))
-    return tuple(out)
 
 
 class _Fixed:
@@ -435,35 +393,102 @@ class Error:
         return cls(payload[0], payload[1], payload[2:].decode("utf-8", errors="replace"))
 
 
+# ------------------------------------------------------------------ protocol 1.1
+@dataclass(frozen=True, slots=True)
+class GetState(_Empty):
+    """1.1: ask for the next sample as a full STATE (answered by that STATE, no ACK)."""
+
+    TYPE: ClassVar[MsgType] = MsgType.GET_STATE
+
+
+@dataclass(frozen=True, slots=True)
+class CountersExt(Counters):
+    """1.1: the answer to GET_COUNTERS: the ten counters of 1.0 and ``tx_dropped``."""
+
+    TYPE: ClassVar[MsgType] = MsgType.COUNTERS_EXT
+    FMT: ClassVar[str] = "<11I"
+    tx_dropped: int = 0  #: frames not sent because the transmit buffer was full
+
+
+_COMPACT = struct.Struct("<HHH")  # cmd_seq, cmd_age_us, digest
+_COMPACT_SIZE = 3 + 1 + ADC10_SIZE + 3 + _COMPACT.size  # 33
+
+
+@dataclass(frozen=True, slots=True)
+class StateCompact:
+    """1.1: one sample in 33 bytes (spec.md 4, STATE_COMPACT).
+
+    The host turns it into a :class:`State` with a
+    :class:`~firmware_proto.expander.StateExpander`: ``t_us`` and ``sample_seq`` carry only
+    their low 24 and 8 bits, ``cmd_t_us`` is ``t_us - cmd_age_us``, and the applied outputs
+    are not repeated: they are the safe outputs (``safe_outputs``) or those of the CMD
+    ``cmd_seq``, confirmed by ``digest`` (:func:`~firmware_proto.fields.valve_digest`).
+    """
+
+    TYPE: ClassVar[MsgType] = MsgType.STATE_COMPACT
+    SIZE: ClassVar[int] = _COMPACT_SIZE
+    t_us24: int  #: device time at sampling, low 24 bits
+    seq8: int  #: sample_seq, low 8 bits
+    adc: tuple[int, ...]  #: 16 counts of 10 bits
+    di: int
+    state: DeviceState
+    flags: StateFlags  #: bits 0x01..0x20 of STATE's flags
+    safe_outputs: bool  #: the outputs driven are the safe modes (not a CMD's)
+    cmd_seq: int
+    cmd_age_us: int  #: t_us - cmd_t_us, saturated at CMD_AGE_UNKNOWN
+    digest: int  #: low 16 bits of the CRC-32C of the applied valve block
+
+    @classmethod
+    def of(cls, state: State, safe_outputs: bool) -> StateCompact:
+        """The compact form of ``state`` (what a 1.1 device sends instead of it)."""
+        age = min(state.t_us - state.cmd_t_us, CMD_AGE_UNKNOWN)
+        return cls(state.t_us & 0xFFFFFF, state.sample_seq & 0xFF, state.adc, state.di,
+                   state.state, state.flags, safe_outputs, state.cmd_seq, age,
+                   valve_digest(state.applied))
+
+    def pack(self) -> bytes:
+        if not (0 <= self.di < 1 << N_DI and 0 <= int(self.flags) < 0x40):
+            raise PayloadError(f"STATE_COMPACT: di 0x{self.di:x} or flags "
+                               f"0x{int(self.flags):x} does not fit")
+        word = self.di | int(self.state) << 12 | int(self.flags) << 14 | int(
+            self.safe_outputs) << 20
+        try:
+            tail = _COMPACT.pack(self.cmd_seq, self.cmd_age_us, self.digest)
+            head = (self.t_us24.to_bytes(3, "little") + bytes((self.seq8,)))
+        except (struct.error, OverflowError, ValueError) as exc:
+            raise PayloadError(f"STATE_COMPACT: {exc}") from exc
+        return head + pack_adc10(self.adc) + word.to_bytes(3, "little") + tail
+
+    @classmethod
+    def unpack(cls, payload: bytes) -> StateCompact:
+        if len(payload) != cls.SIZE:
+            raise PayloadError(f"STATE_COMPACT: payload {len(payload)} bytes, "
+                               f"expected {cls.SIZE}")
+        word = int.from_bytes(payload[24:27], "little")
+        if word >> 21:
+            raise PayloadError(f"STATE_COMPACT: reserved bits set (0x{word >> 21:x})")
+        cmd_seq, age, digest = _COMPACT.unpack_from(payload, 27)
+        return cls(
+            t_us24=int.from_bytes(payload[0:3], "little"),
+            seq8=payload[3],
+            adc=unpack_adc10(payload[4:24]),
+            di=word & 0xFFF,
+            state=_DEVICE_STATES[(word >> 12) & 3],
+            flags=_STATE_FLAGS[(word >> 14) & 0x3F],
+            safe_outputs=bool(word >> 20),
+            cmd_seq=cmd_seq,
+            cmd_age_us=age,
+            digest=digest,
+        )
+
+
 Message = (
-    Hello | Caps | Config | Arm | Disarm | Estop | Cmd | Ping | GetCounters
-    | Ack | State | Counters | Pong | Error
+    Hello | Caps | Config | Arm | Disarm | Estop | Cmd | Ping | GetCounters | GetState
+    | Ack | State | Counters | Pong | Error | StateCompact | CountersExt
 )
 
 MESSAGE_TYPES: dict[MsgType, type[Message]] = {
     cls.TYPE: cls
-    for cls in (Hello, Caps, Config, Arm, Disarm, Estop, Cmd, Ping, GetCounters,
-                Ack, State, Counters, Pong, Error)
+    for cls in (Hello, Caps, Config, Arm, Disarm, Estop, Cmd, Ping, GetCounters, GetState,
+                Ack, State, Counters, Pong, Error, StateCompact, CountersExt)
 }
-
-#: Canonical text of every payload layout; its CRC-32C is the schema hash (spec.md §Schema).
-SCHEMA_TEXT = ";".join(
-    [
-        "HELLO=01:u8 major,u8 minor,u16 session,u32 schema",
-        "CONFIG=02:u16 rate_hz,u16 t1_ms,u16 t2_ms,u16 pwm_ms,u8 debounce_ms,u32 safe_modes",
-        "ARM=03:",
-        "DISARM=04:",
-        "ESTOP=05:",
-        "CMD=06:u32 answers,u32 modes,u8[16] duty",
-        "PING=07:u64 host_t_us",
-        "GET_COUNTERS=08:",
-        "CAPS=81:u8 major,u8 minor,u8 fw_major,u8 fw_minor,u8 fw_patch,u8 reset_cause,"
-        "u8 n_valves,u8 n_adc,u8 n_di,u8 adc_bits,u16 max_rate_hz,u16 mtu,u32 schema,u32 boots",
-        "ACK=82:u8 ref_type,u16 ref_seq,u8 status",
-        "STATE=83:u64 t_us,u32 sample_seq,u16[16] adc,u16 di,u16 cmd_seq,u64 cmd_t_us,"
-        "u32 modes,u8[16] duty,u8 state,u8 flags",
-        "COUNTERS=84:u32[10] rx,tx,crc,framing,gaps,late,wdt,overflow,rejected,worst_loop_us",
-        "PONG=85:u64 host_t_us,u64 rx_us,u64 tx_us",
-        "ERROR=86:u8 code,u8 ref_type,u8[0..64] text",
-    ]
-)

@@ -1,7 +1,13 @@
 """Write the golden vectors (run once; the files are then frozen and checked by the tests).
 
-    python -m firmware_proto.vectors.generate            # refuses to overwrite
+    python -m firmware_proto.vectors.generate            # writes only missing files
     python -m firmware_proto.vectors.generate --force    # only for a protocol version bump
+
+The files of protocol 1.0 (``messages.json``, ``cobs.json``, ``crc.json``,
+``corrupt.json``, ``schema.json``) were frozen with 1.0 and are unchanged by 1.1: every
+1.0 layout is a 1.1 layout too.  Protocol 1.1 added its own files next to them
+(``messages_1_1.json``, ``corrupt_1_1.json``, ``schema_1_1.json``, ``link_rates.json``)
+instead of regenerating the old ones.
 
 Every vector file is a JSON array with exactly one vector object per line, so that the
 C tests can read it with a line scanner (no JSON library on the firmware side):
@@ -12,7 +18,9 @@ C tests can read it with a line scanner (no JSON library on the firmware side):
 - ``crc.json``: ``{"name", "data_hex", "crc32c"}``.
 - ``corrupt.json``: ``{"name", "frame_hex", "reason"}``: frames a decoder must drop,
   with the decoder counter that must count them (crc, cobs, type, version, payload, oversize).
-- ``schema.json``: ``{"schema_text", "schema_hash"}``.
+- ``schema.json``: ``{"schema_text", "schema_hash"}`` (1.0); ``schema_1_1.json`` likewise.
+- ``link_rates.json``: ``{"bits_per_s", "minor", "scan_max_hz", "max_rate_hz"}``: the
+  highest rate a line carries (spec.md 6, ``firmware_proto.linkrate``).
 """
 
 from __future__ import annotations
@@ -25,33 +33,40 @@ from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
-from firmware_proto import SCHEMA_HASH, crc32c, encode
+from firmware_proto import SCHEMA_HASH, SCHEMA_HASH_1_0, crc32c, encode
 from firmware_proto.cobs import cobs_encode
 from firmware_proto.codec import HEADER
+from firmware_proto.linkrate import link_max_rate_hz
 from firmware_proto.messages import (
+    CMD_AGE_UNKNOWN,
     FRAME_VERSION,
     LOCKED,
     SCHEMA_TEXT,
+    SCHEMA_TEXT_1_0,
     Ack,
     Arm,
     Caps,
     Cmd,
     Config,
     Counters,
+    CountersExt,
     DeviceState,
     Disarm,
     Error,
     Estop,
     GetCounters,
+    GetState,
     Hello,
     Message,
     MsgType,
     Ping,
     Pong,
     State,
+    StateCompact,
     StateFlags,
     Valve,
     ValveMode,
+    valve_digest,
 )
 
 HERE = Path(__file__).resolve().parent
@@ -65,6 +80,9 @@ def flat(msg: Message) -> list[int]:
         return [msg.t_us, msg.sample_seq, *msg.adc, msg.di, msg.cmd_seq, msg.cmd_t_us,
                 *[int(v.mode) for v in msg.applied], *[v.duty for v in msg.applied],
                 int(msg.state), int(msg.flags)]
+    if isinstance(msg, StateCompact):
+        return [msg.t_us24, msg.seq8, *msg.adc, msg.di, int(msg.state), int(msg.flags),
+                int(msg.safe_outputs), msg.cmd_seq, msg.cmd_age_us, msg.digest]
     if isinstance(msg, Config):
         return [msg.rate_hz, msg.t1_stale_ms, msg.t2_watchdog_ms, msg.pwm_period_ms,
                 msg.debounce_ms, *[int(m) for m in msg.safe_modes]]
@@ -82,12 +100,12 @@ def messages() -> list[tuple[str, Message, int, int]]:
     mixed = _valves(((i % 3), (i * 7) % 101) for i in range(16))
     full = _valves((1 if i % 2 else 2, 100) for i in range(16))
     return [
-        ("hello_default", Hello(1, 0, 1, SCHEMA_HASH), 1, 0),
-        ("hello_major2", Hello(2, 0, 7, SCHEMA_HASH), 7, 0),
+        ("hello_default", Hello(1, 0, 1, SCHEMA_HASH_1_0), 1, 0),
+        ("hello_major2", Hello(2, 0, 7, SCHEMA_HASH_1_0), 7, 0),
         ("hello_badschema", Hello(1, 0, 3, 0xDEADBEEF), 3, 0),
-        ("caps_typical", Caps(1, 0, 0, 1, 0, 0x01, 16, 16, 12, 10, 500, 128, SCHEMA_HASH, 1),
-         1, 0),
-        ("caps_after_wdt", Caps(1, 0, 0, 1, 0, 0x08, 16, 16, 12, 10, 500, 128, SCHEMA_HASH,
+        ("caps_typical", Caps(1, 0, 0, 1, 0, 0x01, 16, 16, 12, 10, 500, 128, SCHEMA_HASH_1_0,
+                              1), 1, 0),
+        ("caps_after_wdt", Caps(1, 0, 0, 1, 0, 0x08, 16, 16, 12, 10, 500, 128, SCHEMA_HASH_1_0,
                                 4242), 0x1234, 1),
         ("config_default", Config(), 1, 1),
         ("config_safe_extend", Config(500, 10, 50, 10, 3,
@@ -118,6 +136,72 @@ def messages() -> list[tuple[str, Message, int, int]]:
                                 "device speaks 1.0"), 0, 1),
         ("error_empty_text", Error(4, int(MsgType.CMD), ""), 1, 2),
     ]
+
+
+def messages_1_1() -> list[tuple[str, Message, int, int]]:
+    """Protocol 1.1: HELLO/CAPS of a 1.1 session and the three messages 1.1 added."""
+    mixed = _valves(((i % 3), (i * 7) % 101) for i in range(16))
+    armed = State(1_234_567_890_123, 246_913, tuple(102 + 51 * i for i in range(16)),
+                  0b1010_0000_0101, 4321, 1_234_567_885_000, mixed, DeviceState.ARMED,
+                  StateFlags.CMD_APPLIED)
+    stale = State(2**33 + 77, 1000, (0, 1023) * 8, 0xFFF, 65535, 2**33 + 77 - 65534,
+                  mixed, DeviceState.STALE, StateFlags.STALE | StateFlags.LATE)
+    latched = State(2**40 + 5, 2**32 - 1, (1023,) * 16, 0xFFF, 12, 2**40 - 10**6, LOCKED,
+                    DeviceState.SAFE, StateFlags.LATCHED | StateFlags.WATCHDOG | StateFlags.LATE)
+    return [
+        ("hello_1_1", Hello(1, 1, 1, SCHEMA_HASH), 1, 0),
+        ("caps_1_1_57600", Caps(1, 1, 0, 2, 0, 0x01, 16, 16, 12, 10, 113, 128, SCHEMA_HASH, 3),
+         1, 0),
+        ("get_state", GetState(), 1, 9),
+        ("state_compact_armed", StateCompact.of(armed, safe_outputs=False), 1, 246_913 & 0xFFFF),
+        ("state_compact_stale", StateCompact.of(stale, safe_outputs=False), 0xBEEF, 7),
+        ("state_compact_latched", StateCompact.of(latched, safe_outputs=True), 2, 3),
+        ("state_compact_zero", StateCompact(0, 0, (0,) * 16, 0, DeviceState.SAFE,
+                                            StateFlags.NONE, False, 0, 0, 0), 1, 0),
+        ("state_compact_max", StateCompact(0xFFFFFF, 0xFF, (1023,) * 16, 0xFFF,
+                                           DeviceState.STALE, StateFlags(0x3F), True, 0xFFFF,
+                                           CMD_AGE_UNKNOWN, 0xFFFF), 0xFFFF, 0xFFFF),
+        ("counters_ext", CountersExt(100000, 99999, 3, 2, 1, 7, 1, 0, 4, 812, 55), 1, 4),
+        ("state_compact_digest_of_locked", StateCompact(12, 34, (512,) * 16, 0,
+                                                        DeviceState.CONFIGURED, StateFlags.NONE,
+                                                        True, 0, 12, valve_digest(LOCKED)),
+         1, 5),
+    ]
+
+
+def corrupt_1_1() -> list[dict[str, Any]]:
+    ok = StateCompact(1, 2, (3,) * 16, 4, DeviceState.ARMED, StateFlags.NONE, False, 5, 6,
+                      7).pack()
+    reserved = bytearray(ok)
+    reserved[26] |= 0x20  # bit 21 of the word: reserved, must be 0
+    return [
+        {"name": "state_compact_short",
+         "frame_hex": _frame(_with_crc(HEADER.pack(1, 0x87, 1, 2) + ok[:-1])),
+         "reason": "payload"},
+        {"name": "state_compact_reserved_bits",
+         "frame_hex": _frame(_with_crc(HEADER.pack(1, 0x87, 1, 2) + bytes(reserved))),
+         "reason": "payload"},
+        {"name": "get_state_with_payload",
+         "frame_hex": _frame(_with_crc(HEADER.pack(1, 0x09, 1, 2) + b"\x00")),
+         "reason": "payload"},
+        {"name": "counters_ext_short",
+         "frame_hex": _frame(_with_crc(HEADER.pack(1, 0x88, 1, 2) + bytes(40))),
+         "reason": "payload"},
+        {"name": "unknown_type_0x89",
+         "frame_hex": _frame(_with_crc(HEADER.pack(1, 0x89, 1, 2))), "reason": "type"},
+    ]
+
+
+def link_rates() -> list[dict[str, int]]:
+    """Lines of every rate the firmware is built for (the AVR's real bit rates at 16 MHz
+    with U2X: 57142, 117647, 1000000) and a few others."""
+    rows = []
+    for bps in (9600, 19200, 57142, 57600, 115200, 117647, 250000, 1_000_000, 2_000_000):
+        for minor in (0, 1):
+            for scan in (500, 1000):
+                rows.append({"bits_per_s": bps, "minor": minor, "scan_max_hz": scan,
+                             "max_rate_hz": link_max_rate_hz(bps, minor, scan)})
+    return rows
 
 
 def _frame(raw: bytes) -> str:
@@ -180,9 +264,36 @@ def crc_cases() -> list[dict[str, Any]]:
     return [{"name": n, "data_hex": d.hex(), "crc32c": crc32c(d)} for n, d in cases]
 
 
-def _dump(path: Path, rows: list[dict[str, Any]]) -> None:
-    lines = ",\n".join(json.dumps(r, separators=(", ", ": ")) for r in rows)
-    path.write_text("[\n" + lines + "\n]\n", encoding="utf-8")
+def _message_rows(vectors: list[tuple[str, Message, int, int]]) -> list[dict[str, Any]]:
+    rows = []
+    for name, msg, session, seq in vectors:
+        frame = encode(msg, session, seq)
+        rows.append({"name": name, "type": msg.TYPE.name, "session": session, "seq": seq,
+                     "flat": flat(msg), "payload_hex": msg.pack().hex(),
+                     "frame_hex": frame.hex()})
+    return rows
+
+
+def _schema(text: str, hash_: int) -> str:
+    return json.dumps({"schema_text": text, "schema_hash": hash_}, indent=1) + "\n"
+
+
+def files() -> dict[str, str]:
+    """Every vector file's name and text."""
+    def dump(rows: list[dict[str, Any]]) -> str:
+        return "[\n" + ",\n".join(json.dumps(r, separators=(", ", ": ")) for r in rows) + "\n]\n"
+
+    return {
+        "messages.json": dump(_message_rows(messages())),
+        "cobs.json": dump(cobs_cases()),
+        "crc.json": dump(crc_cases()),
+        "corrupt.json": dump(corrupt()),
+        "schema.json": _schema(SCHEMA_TEXT_1_0, SCHEMA_HASH_1_0),
+        "messages_1_1.json": dump(_message_rows(messages_1_1())),
+        "corrupt_1_1.json": dump(corrupt_1_1()),
+        "schema_1_1.json": _schema(SCHEMA_TEXT, SCHEMA_HASH),
+        "link_rates.json": dump(link_rates()),
+    }
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -190,24 +301,18 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--force", action="store_true", help="overwrite the frozen vectors")
     ap.add_argument("--out", type=Path, default=HERE)
     args = ap.parse_args(argv)
-    target = args.out / "messages.json"
-    if target.exists() and not args.force:
-        print(f"{target} exists: the vectors are frozen (use --force for a protocol bump)",
-              file=sys.stderr)
+    wrote = []
+    for name, text in files().items():
+        target = args.out / name
+        if target.exists() and not args.force:
+            continue
+        target.write_text(text, encoding="utf-8")
+        wrote.append(name)
+    if not wrote:
+        print(f"{args.out}: every vector file exists: the vectors are frozen "
+              "(use --force for a protocol bump)", file=sys.stderr)
         return 1
-    rows = []
-    for name, msg, session, seq in messages():
-        frame = encode(msg, session, seq)
-        rows.append({"name": name, "type": msg.TYPE.name, "session": session, "seq": seq,
-                     "flat": flat(msg), "payload_hex": msg.pack().hex(),
-                     "frame_hex": frame.hex()})
-    _dump(target, rows)
-    _dump(args.out / "cobs.json", cobs_cases())
-    _dump(args.out / "crc.json", crc_cases())
-    _dump(args.out / "corrupt.json", corrupt())
-    (args.out / "schema.json").write_text(json.dumps(
-        {"schema_text": SCHEMA_TEXT, "schema_hash": SCHEMA_HASH}, indent=1) + "\n")
-    print(f"wrote {len(rows)} message vectors to {args.out}")
+    print(f"wrote {', '.join(wrote)} to {args.out}")
     return 0
 
 

@@ -12,6 +12,8 @@ from hypothesis import strategies as st
 import firmware_proto as fp
 from firmware_proto import (
     SCHEMA_HASH,
+    SCHEMA_HASH_1_0,
+    SCHEMA_HASHES,
     FrameDecoder,
     FrameError,
     PayloadError,
@@ -21,29 +23,37 @@ from firmware_proto import (
 )
 from firmware_proto.cobs import cobs_decode, cobs_encode
 from firmware_proto.crc import crc32c_bytewise
+from firmware_proto.linkrate import link_max_rate_hz
 from firmware_proto.messages import (
     MESSAGE_TYPES,
     SCHEMA_TEXT,
+    SCHEMA_TEXT_1_0,
     Ack,
     Arm,
     Caps,
     Cmd,
     Config,
     Counters,
+    CountersExt,
     DeviceState,
     Disarm,
     Error,
     Estop,
     GetCounters,
+    GetState,
     Hello,
     Message,
     MsgType,
     Ping,
     Pong,
     State,
+    StateCompact,
     StateFlags,
     Valve,
     ValveMode,
+    pack_adc10,
+    unpack_adc10,
+    valve_digest,
 )
 from firmware_proto.vectors.generate import flat
 
@@ -55,7 +65,11 @@ def _load(name: str) -> list[dict[str, object]]:
 
 
 # ---------------------------------------------------------------- golden vectors
-@pytest.mark.parametrize("vector", _load("messages.json"), ids=lambda v: str(v["name"]))
+MESSAGE_VECTORS = _load("messages.json") + _load("messages_1_1.json")
+CORRUPT_VECTORS = _load("corrupt.json") + _load("corrupt_1_1.json")
+
+
+@pytest.mark.parametrize("vector", MESSAGE_VECTORS, ids=lambda v: str(v["name"]))
 def test_every_golden_frame_decodes_to_its_fields_and_encodes_back(vector: dict) -> None:
     raw = bytes.fromhex(vector["frame_hex"])
     frames = FrameDecoder().feed(raw)
@@ -68,7 +82,7 @@ def test_every_golden_frame_decodes_to_its_fields_and_encodes_back(vector: dict)
     assert encode(frame.msg, frame.session, frame.seq) == raw
 
 
-@pytest.mark.parametrize("vector", _load("corrupt.json"), ids=lambda v: str(v["name"]))
+@pytest.mark.parametrize("vector", CORRUPT_VECTORS, ids=lambda v: str(v["name"]))
 def test_every_corrupt_golden_frame_is_dropped_and_counted_where_the_vector_says(
     vector: dict,
 ) -> None:
@@ -99,10 +113,30 @@ def test_the_crc_check_value_is_the_standard_one() -> None:
     assert crc32c(b"123456789") == 0xE3069283
 
 
-def test_the_schema_hash_is_frozen_with_the_vectors() -> None:
+def test_the_schema_hashes_are_frozen_with_the_vectors() -> None:
     schema = json.loads((VECTORS / "schema.json").read_text())
+    assert schema["schema_text"] == SCHEMA_TEXT_1_0
+    assert schema["schema_hash"] == SCHEMA_HASH_1_0 == 0xC8B52970 == SCHEMA_HASHES[0]
+    schema = json.loads((VECTORS / "schema_1_1.json").read_text())
     assert schema["schema_text"] == SCHEMA_TEXT
-    assert schema["schema_hash"] == SCHEMA_HASH == crc32c(SCHEMA_TEXT.encode())
+    assert schema["schema_hash"] == SCHEMA_HASH == crc32c(SCHEMA_TEXT.encode()) == SCHEMA_HASHES[1]
+
+
+def test_protocol_1_1_keeps_every_layout_of_1_0() -> None:
+    assert SCHEMA_TEXT.startswith(SCHEMA_TEXT_1_0 + ";")
+
+
+@pytest.mark.parametrize("row", _load("link_rates.json"),
+                         ids=lambda r: f"{r['bits_per_s']}-1.{r['minor']}-{r['scan_max_hz']}")
+def test_the_link_rate_formula_matches_the_golden_rows(row: dict) -> None:
+    assert link_max_rate_hz(row["bits_per_s"], row["minor"], row["scan_max_hz"]) == (
+        row["max_rate_hz"])
+
+
+def test_compact_state_beats_firmatas_scans_at_every_baud_the_issue_names() -> None:
+    # StandardFirmata 2.5.9 in simavr (issue 16): 111, 222, 390 fresh 16-channel scans/s
+    for bps, firmata in ((57142, 111), (117647, 222), (1_000_000, 390)):
+        assert link_max_rate_hz(bps, 1, 500) > firmata
 
 
 def test_the_vector_generator_refuses_to_overwrite_frozen_vectors(capsys: object) -> None:
@@ -112,10 +146,11 @@ def test_the_vector_generator_refuses_to_overwrite_frozen_vectors(capsys: object
 
 
 def test_a_fresh_generation_reproduces_the_frozen_vectors(tmp_path: Path) -> None:
-    from firmware_proto.vectors.generate import main
+    from firmware_proto.vectors.generate import files, main
 
     assert main(["--out", str(tmp_path)]) == 0
-    for name in ("messages.json", "cobs.json", "crc.json", "corrupt.json", "schema.json"):
+    assert len(files()) == 9
+    for name in files():
         assert (tmp_path / name).read_text() == (VECTORS / name).read_text(), name
 
 
@@ -124,6 +159,7 @@ u8, u16, u32, u64 = (st.integers(0, 2**n - 1) for n in (8, 16, 32, 64))
 modes = st.sampled_from(list(ValveMode))
 valves = st.tuples(*[st.builds(Valve, modes, st.integers(0, 100))] * 16)
 safe_modes = st.tuples(*[modes] * 16)
+adc10 = st.tuples(*[st.integers(0, 1023)] * 16)
 
 
 def messages() -> st.SearchStrategy[Message]:
@@ -141,6 +177,11 @@ def messages() -> st.SearchStrategy[Message]:
         st.builds(Counters, *[u32] * 10),
         st.builds(Pong, u64, u64, u64),
         st.builds(Error, u8, u8, st.text(max_size=16)),
+        st.just(GetState()),
+        st.builds(CountersExt, *[u32] * 11),
+        st.builds(StateCompact, st.integers(0, 2**24 - 1), u8, adc10, st.integers(0, 4095),
+                  st.sampled_from(list(DeviceState)), st.integers(0, 63).map(StateFlags),
+                  st.booleans(), u16, u16, u16),
     )
 
 
@@ -235,3 +276,40 @@ def test_decode_frame_names_what_is_wrong() -> None:
         decode_frame(bytes.fromhex(_load("corrupt.json")[0]["frame_hex"])[:-1])  # type: ignore[arg-type]
     with pytest.raises(FrameError, match="shorter"):
         decode_frame(cobs_encode(b"\x01\x02"))
+
+
+@given(adc10)
+def test_ten_bit_adc_packing_round_trips_in_twenty_bytes(adc: tuple[int, ...]) -> None:
+    packed = pack_adc10(adc)
+    assert len(packed) == 20 and unpack_adc10(packed) == adc
+
+
+def test_ten_bit_adc_packing_puts_channel_k_at_bit_10k() -> None:
+    assert pack_adc10((1,) + (0,) * 15)[0] == 1
+    assert pack_adc10((0, 1) + (0,) * 14)[1] == 0b100
+    assert pack_adc10((0,) * 15 + (1023,))[-2:] == b"\xc0\xff"
+    with pytest.raises(PayloadError):
+        pack_adc10((1024,) + (0,) * 15)
+
+
+@given(u64, u32, adc10, st.integers(0, 4095), u16, u64, valves,
+       st.sampled_from(list(DeviceState)), st.integers(0, 63).map(StateFlags), st.booleans())
+def test_a_compact_state_keeps_the_low_bits_the_age_and_the_digest(
+    t_us: int, seq: int, adc: tuple[int, ...], di: int, cmd_seq: int, cmd_t: int,
+    applied: tuple[Valve, ...], state: DeviceState, flags: StateFlags, safe: bool,
+) -> None:
+    cmd_t = min(cmd_t, t_us)
+    full = State(t_us, seq, adc, di, cmd_seq, cmd_t, applied, state, flags)
+    c = StateCompact.unpack(StateCompact.of(full, safe).pack())
+    assert (c.t_us24, c.seq8) == (t_us & 0xFFFFFF, seq & 0xFF)
+    assert (c.adc, c.di, c.state, c.flags, c.safe_outputs, c.cmd_seq) == (
+        adc, di, state, flags, safe, cmd_seq)
+    assert c.cmd_age_us == min(t_us - cmd_t, 0xFFFF)
+    assert c.digest == valve_digest(applied) == crc32c(fp.pack_valves(applied)) & 0xFFFF
+
+
+def test_a_compact_state_frame_is_half_a_full_one_on_the_wire() -> None:
+    full = State(1, 2, (1023,) * 16, 0xFFF, 3, 0, fp.LOCKED, DeviceState.ARMED,
+                 StateFlags.NONE)
+    assert len(encode(full, 1, 1)) == 90
+    assert len(encode(StateCompact.of(full, False), 1, 1)) == 45
