@@ -1,19 +1,22 @@
 """The device side of the wire contract, sans-I/O: the Python virtual device's brain.
 
 :class:`DeviceCore` implements ``firmware_proto/spec.md`` section 5 (state machine,
-watchdog, counters) and 6 (sampling) against a :class:`~hil.plant.Plant`.  It never
-reads a clock: the shell passes device time ``now_us`` into :meth:`DeviceCore.feed`
-(bytes from the host) and :meth:`DeviceCore.poll` (time passing), and both return the
-bytes the device sends.  :meth:`DeviceCore.next_deadline_us` says when ``poll`` must be
-called next for the timing to be exact.
+watchdog, counters) and 6 (sampling) against a :class:`~hil.plant.Plant`, in protocol
+1.0 and 1.1 sessions (1.1: STATE_COMPACT, GET_STATE, COUNTERS_EXT).  It never reads a
+clock: the shell passes device time ``now_us`` into :meth:`DeviceCore.feed` (bytes from
+the host) and :meth:`DeviceCore.poll` (time passing), and both return the bytes the
+device sends.  :meth:`DeviceCore.next_deadline_us` says when ``poll`` must be called
+next for the timing to be exact.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
-from firmware_proto import SCHEMA_HASH, Frame, FrameDecoder, encode
+from firmware_proto import SCHEMA_HASHES, Frame, FrameDecoder, encode
 from firmware_proto.codec import MTU
+from firmware_proto.fields import safe_valves
+from firmware_proto.linkrate import COMPACT_MIN_RATE_HZ, FULL_EVERY, link_max_rate_hz
 from firmware_proto.messages import (
     LOCKED,
     N_VALVES,
@@ -25,12 +28,14 @@ from firmware_proto.messages import (
     Cmd,
     Config,
     Counters,
+    CountersExt,
     DeviceState,
     Disarm,
     Error,
     ErrorCode,
     Estop,
     GetCounters,
+    GetState,
     Hello,
     Message,
     MsgType,
@@ -38,13 +43,14 @@ from firmware_proto.messages import (
     Pong,
     ResetCause,
     State,
+    StateCompact,
     StateFlags,
     Valve,
     ValveMode,
 )
 from hil.plant import Plant
 
-FW_VERSION = (0, 1, 0)
+FW_VERSION = (0, 2, 0)
 MAX_RATE_HZ = 500
 U32 = 0xFFFFFFFF
 
@@ -55,9 +61,11 @@ def seq_newer(a: int, b: int) -> bool:
 
 
 def validate_config(cfg: Config, max_rate_hz: int = MAX_RATE_HZ) -> str | None:
-    """The spec's CONFIG ranges; returns the complaint, or None if the config is valid."""
+    """The spec's CONFIG ranges; returns the complaint, or None if the config is valid.
+
+    ``max_rate_hz`` is the session's limit (CAPS): the complaint names it."""
     if not 1 <= cfg.rate_hz <= max_rate_hz:
-        return f"rate_hz {cfg.rate_hz} outside 1..{max_rate_hz}"
+        return f"rate_hz {cfg.rate_hz} outside 1..{max_rate_hz} (CAPS max_rate_hz)"
     if cfg.t1_stale_ms < 1:
         return "t1_stale_ms must be >= 1"
     if not cfg.t1_stale_ms < cfg.t2_watchdog_ms <= 10000:
@@ -84,9 +92,15 @@ class _Counters:
     rx_overflows: int = 0
     rejected_cmds: int = 0
     worst_loop_us: int = 0
+    tx_dropped: int = 0
 
-    def message(self) -> Counters:
-        return Counters(**{k: min(v, U32) for k, v in vars(self).items()})
+    def message(self, minor: int) -> Counters:
+        """COUNTERS (a 1.0 session) or COUNTERS_EXT (1.1)."""
+        values = {k: min(v, U32) for k, v in vars(self).items()}
+        if minor >= 1:
+            return CountersExt(**values)
+        del values["tx_dropped"]
+        return Counters(**values)
 
 
 class DeviceCore:
@@ -98,6 +112,12 @@ class DeviceCore:
         What stands behind the A/D, digital inputs and coils.
     boot_count, reset_cause
         Reported in CAPS; :meth:`reset` increments the boot count.
+    max_rate_hz
+        The device's own rate limit (a pipe or pty has no baud rate: this is all there
+        is; a 1 kHz host benchmark configures 1000 or more).
+    baud
+        If given, the line rate (bits/s) whose link budget also limits the rate, as on a
+        real UART (:func:`firmware_proto.linkrate.link_max_rate_hz`).
     """
 
     def __init__(
@@ -107,11 +127,21 @@ class DeviceCore:
         boot_count: int = 1,
         reset_cause: ResetCause = ResetCause.POWER_ON,
         max_rate_hz: int = MAX_RATE_HZ,
+        baud: int | None = None,
     ) -> None:
+        if not 1 <= max_rate_hz <= 0xFFFF:
+            raise ValueError(f"max_rate_hz must be 1..65535, got {max_rate_hz}")
         self.plant = plant
         self.max_rate_hz = max_rate_hz
+        self.baud = baud
         self.boot_count = boot_count
         self._boot(reset_cause, 0)
+
+    def rate_limit_hz(self, minor: int) -> int:
+        """CAPS ``max_rate_hz`` of a 1.``minor`` session on this device."""
+        if self.baud is None:
+            return self.max_rate_hz
+        return link_max_rate_hz(self.baud, minor, self.max_rate_hz)
 
     # ------------------------------------------------------------------ lifecycle
     def _boot(self, cause: ResetCause, now_us: int) -> None:
@@ -120,6 +150,7 @@ class DeviceCore:
         self.counters = _Counters()
         self.state = DeviceState.SAFE
         self.session = 0
+        self.minor = 0  # protocol minor of the session
         self.latched = False
         self.flag_estop = False
         self.flag_wdt = False
@@ -135,6 +166,8 @@ class DeviceCore:
         self.cmd_since_sample = False
         self.applied_since_state = False
         self.sampled_once = False
+        self.outputs_from_cmd = False  # the outputs are a CMD's (not the safe outputs)
+        self.want_full = False  # 1.1: send the next sample as a full STATE
         self.now_us = now_us
         self._drive_plant(now_us)
 
@@ -146,9 +179,8 @@ class DeviceCore:
 
     # ------------------------------------------------------------------ outputs
     def _safe_outputs(self) -> tuple[Valve, ...]:
-        return tuple(
-            Valve(m, 0 if m == ValveMode.LOCK else 100) for m in self.config.safe_modes
-        )
+        self.outputs_from_cmd = False
+        return safe_valves(self.config.safe_modes)
 
     def _go_safe(self, latched: bool) -> None:
         self.outputs = self._safe_outputs()
@@ -230,25 +262,38 @@ class DeviceCore:
                 self.cmd_since_sample = True  # the first sample after ARM is not late
             return self._send(Ack(int(MsgType.ARM), frame.seq, 0))
         if isinstance(msg, Disarm):
-            self._go_safe(latched=False)
-            self.state = DeviceState.CONFIGURED
-            self._drive_plant(now)
+            # latched SAFE is left only by ARM or a HELLO: DISARM there changes nothing,
+            # so the fault (LATCHED and ESTOP/WATCHDOG) stays visible (spec.md 5)
+            if self.state != DeviceState.SAFE:
+                self._go_safe(latched=False)
+                self.state = DeviceState.CONFIGURED
+                self._drive_plant(now)
             return self._send(Ack(int(MsgType.DISARM), frame.seq, 0))
         if isinstance(msg, GetCounters):
-            return self._send(self.counters.message())
+            return self._send(self.counters.message(self.minor))
+        if isinstance(msg, GetState):
+            if self.minor < 1:  # not a message of 1.0: dropped as a 1.0 device would
+                self.counters.framing_errors += 1
+            else:
+                self.want_full = True
         return b""
 
     def _hello(self, frame: Frame, msg: Hello, now: int) -> bytes:
         self.outputs = self._safe_outputs()
         self._drive_plant(now)
         refuse: tuple[ErrorCode, str] | None = None
+        want = SCHEMA_HASHES.get(msg.proto_minor)
+        speaks = f"device speaks {PROTO_MAJOR}.0 and {PROTO_MAJOR}.{PROTO_MINOR}"
         if msg.proto_major != PROTO_MAJOR:
             refuse = (ErrorCode.VERSION_MISMATCH,
-                      f"protocol major {msg.proto_major} not supported; device speaks "
-                      f"{PROTO_MAJOR}.{PROTO_MINOR}")
-        elif msg.schema_hash != SCHEMA_HASH:
+                      f"protocol major {msg.proto_major} not supported; {speaks}")
+        elif want is None:
+            refuse = (ErrorCode.VERSION_MISMATCH,
+                      f"protocol {msg.proto_major}.{msg.proto_minor} not supported; {speaks}")
+        elif msg.schema_hash != want:
             refuse = (ErrorCode.SCHEMA_MISMATCH,
-                      f"schema 0x{msg.schema_hash:08X} differs from device 0x{SCHEMA_HASH:08X}")
+                      f"schema 0x{msg.schema_hash:08X} differs from device "
+                      f"{PROTO_MAJOR}.{msg.proto_minor} 0x{want:08X}")
         elif msg.session == 0 or frame.session != msg.session:
             refuse = (ErrorCode.BAD_VALUE, "requested session must be 1..65535 (header too)")
         if refuse is not None:
@@ -257,6 +302,8 @@ class DeviceCore:
             self.latched = False
             return self._send(Error(refuse[0], int(MsgType.HELLO), refuse[1]))
         self.session = msg.session
+        self.minor = msg.proto_minor
+        self.want_full = False
         self.config = Config()
         self.outputs = self._safe_outputs()
         self.state = DeviceState.CONFIGURED
@@ -269,19 +316,21 @@ class DeviceCore:
         self.cmd_t_us = 0
         self.decoder.reset()
         fw = FW_VERSION
-        return self._send(Caps(PROTO_MAJOR, PROTO_MINOR, fw[0], fw[1], fw[2],
-                               int(self.reset_cause), N_VALVES, 16, 12, 10, self.max_rate_hz,
-                               MTU, SCHEMA_HASH, self.boot_count & U32))
+        return self._send(Caps(PROTO_MAJOR, self.minor, fw[0], fw[1], fw[2],
+                               int(self.reset_cause), N_VALVES, 16, 12, 10,
+                               self.rate_limit_hz(self.minor), MTU, SCHEMA_HASHES[self.minor],
+                               self.boot_count & U32))
 
     def _config(self, frame: Frame, msg: Config) -> bytes:
         if self.state not in (DeviceState.CONFIGURED, DeviceState.SAFE):
             return self._send(Error(ErrorCode.BAD_STATE, int(MsgType.CONFIG),
                                     f"CONFIG refused in {self.state.name}: DISARM first"))
-        problem = validate_config(msg, self.max_rate_hz)
+        problem = validate_config(msg, self.rate_limit_hz(self.minor))
         if problem is not None:
             return self._send(Error(ErrorCode.BAD_CONFIG, int(MsgType.CONFIG), problem))
         self.config = msg
         self.outputs = self._safe_outputs()
+        self.want_full = True  # 1.1: the first sample after a CONFIG is sent in full
         return self._send(Ack(int(MsgType.CONFIG), frame.seq, 0))
 
     def _cmd(self, frame: Frame, msg: Cmd, now: int) -> None:
@@ -292,6 +341,7 @@ class DeviceCore:
             return
         self.last_cmd_seq = frame.seq
         self.outputs = msg.valves
+        self.outputs_from_cmd = True
         self.cmd_seq = frame.seq
         self.cmd_t_us = now
         self.last_valid_us = now
@@ -364,7 +414,12 @@ class DeviceCore:
         self.cmd_since_sample = False
         self.applied_since_state = False
         self.sampled_once = armed
-        msg = State(t_us, self.sample_seq & U32, adc, di, self.cmd_seq, self.cmd_t_us,
+        seq = self.sample_seq & U32
+        msg = State(t_us, seq, adc, di, self.cmd_seq, self.cmd_t_us,
                     self.outputs if self.outputs else LOCKED, self.state, flags)
         self.sample_seq += 1
+        if self.minor >= 1 and not (self.want_full or seq % FULL_EVERY == 0
+                                    or self.config.rate_hz < COMPACT_MIN_RATE_HZ):
+            return self._send(StateCompact.of(msg, safe_outputs=not self.outputs_from_cmd))
+        self.want_full = False
         return self._send(msg)

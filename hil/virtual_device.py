@@ -23,7 +23,7 @@ from typing import Any
 
 from firmware_proto.messages import ResetCause
 from gateway.bytequeue import ByteQueue
-from hil.device_core import DeviceCore
+from hil.device_core import MAX_RATE_HZ, DeviceCore
 from hil.exceptions import HilError
 from hil.plant import HeldPlant, Plant
 
@@ -66,13 +66,18 @@ class VirtualDevice:
     ----------
     plant
         What stands behind the inputs and coils (a :class:`~hil.plant.HeldPlant` by default).
+    max_rate_hz, baud
+        The highest sample rate it accepts, and optionally the line rate whose link budget
+        limits it further (see :class:`~hil.device_core.DeviceCore`).
     """
 
-    def __init__(self, plant: Plant | None = None, *, boot_count: int = 1) -> None:
+    def __init__(self, plant: Plant | None = None, *, boot_count: int = 1,
+                 max_rate_hz: int = MAX_RATE_HZ, baud: int | None = None) -> None:
         self.plant: Plant = plant if plant is not None else HeldPlant()
         self._t0 = _now_us()
         self._lock = threading.RLock()
-        self.core = DeviceCore(self.plant, boot_count=boot_count)
+        self.core = DeviceCore(self.plant, boot_count=boot_count, max_rate_hz=max_rate_hz,
+                               baud=baud)
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._to_device: ByteQueue | None = None

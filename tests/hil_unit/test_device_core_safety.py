@@ -76,7 +76,15 @@ class HostAgainstDevice(RuleBasedStateMachine):
 
     @rule()
     def disarm(self) -> None:
+        c = self.core
+        before = (c.state, c.latched, c.flag_estop, c.flag_wdt, c.session)
         self._send(Disarm())
+        if c.session and self.session == c.session:
+            if before[0] == DeviceState.SAFE:  # latched SAFE: DISARM changes nothing
+                assert (c.state, c.latched, c.flag_estop, c.flag_wdt, c.session) == before
+                assert c.latched
+            else:
+                assert c.state == DeviceState.CONFIGURED and not c.latched
 
     @rule()
     def estop(self) -> None:
