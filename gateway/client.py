@@ -11,7 +11,7 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 
-from firmware_proto import SCHEMA_HASH, Frame
+from firmware_proto import SCHEMA_HASHES, Frame
 from firmware_proto.messages import (
     PROTO_MAJOR,
     PROTO_MINOR,
@@ -38,6 +38,10 @@ from gateway.exceptions import (
     VersionMismatchError,
 )
 from gateway.link import SerialLink
+
+
+class _VersionRefused(VersionMismatchError):
+    """The device refused HELLO's version (so a lower one may be tried)."""
 
 
 def error_name(code: int) -> str:
@@ -91,13 +95,28 @@ class DeviceClient:
 
     # ------------------------------------------------------------------ requests
     def hello(self, session: int, *, proto_major: int = PROTO_MAJOR,
-              schema_hash: int = SCHEMA_HASH) -> Caps:
-        """Open ``session``: HELLO, wait for CAPS, check versions. Raises on any refusal."""
+              schema_hash: int | None = None, minor: int | None = None) -> Caps:
+        """Open ``session``: HELLO, wait for CAPS, check versions. Raises on any refusal.
+
+        The host asks for protocol 1.``minor`` (default: the link's ``proto_minor``; 1.1
+        streams STATE_COMPACT, 1.0 full STATE only).  A device that refuses that version
+        (a 1.0 firmware) is asked again in 1.0, unless a version or hash was forced.
+        """
         if not 1 <= session <= 0xFFFF:
             raise HandshakeError(f"session must be 1..65535, got {session}")
+        want = self.link.proto_minor if minor is None else minor
+        try:
+            return self._hello(session, proto_major, want, schema_hash)
+        except _VersionRefused:
+            if want == 0 or schema_hash is not None or proto_major != PROTO_MAJOR:
+                raise
+            return self._hello(session, proto_major, 0, None)
+
+    def _hello(self, session: int, proto_major: int, minor: int,
+               schema_hash: int | None) -> Caps:
+        asked = SCHEMA_HASHES.get(minor, 0) if schema_hash is None else schema_hash
         self.link.session = session
-        hello = Hello(proto_major, PROTO_MINOR, session, schema_hash)
-        self.link.send(hello, session=session)
+        self.link.send(Hello(proto_major, minor, session, asked), session=session)
 
         def answer(f: Frame) -> bool:
             return isinstance(f.msg, Caps) or (
@@ -110,18 +129,19 @@ class DeviceClient:
         if isinstance(frame.msg, Error):
             text = f"device refused HELLO: {error_name(frame.msg.code)}: {frame.msg.text}"
             if frame.msg.code in (ErrorCode.VERSION_MISMATCH, ErrorCode.SCHEMA_MISMATCH):
-                raise VersionMismatchError(text)
+                raise _VersionRefused(text)
             raise HandshakeError(text)
         caps = frame.msg
         assert isinstance(caps, Caps)
         if caps.proto_major != PROTO_MAJOR:
             raise VersionMismatchError(
                 f"device speaks protocol {caps.proto_major}.{caps.proto_minor}, host speaks "
-                f"{PROTO_MAJOR}.{PROTO_MINOR}: update the firmware or the gateway")
-        if caps.schema_hash != SCHEMA_HASH:
+                f"{PROTO_MAJOR}.0 and {PROTO_MAJOR}.{PROTO_MINOR}: update the firmware or the "
+                "gateway")
+        if caps.schema_hash != asked:
             raise VersionMismatchError(
                 f"device schema 0x{caps.schema_hash:08X} differs from host schema "
-                f"0x{SCHEMA_HASH:08X}: firmware and gateway were built from different specs")
+                f"0x{asked:08X}: firmware and gateway were built from different specs")
         if frame.session != session:
             raise HandshakeError(f"CAPS for session {frame.session}, asked for {session}")
         if self.boot_count is not None and caps.boot_count != self.boot_count:

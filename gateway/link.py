@@ -17,7 +17,8 @@ from typing import Any
 import serial
 
 from firmware_proto import Frame, FrameDecoder, encode
-from firmware_proto.messages import Message
+from firmware_proto.expander import StateExpander
+from firmware_proto.messages import PROTO_MINOR, GetState, Message
 from gateway.exceptions import LinkClosedError, LinkError
 
 DEFAULT_BAUD = 1_000_000
@@ -69,6 +70,8 @@ class SerialLink:
         self.tx_seq = 0
         self.bytes_tx = 0
         self.rx_log: list[bytes] | None = None  #: set to a list to keep every raw chunk read
+        self.proto_minor = PROTO_MINOR  #: the version HELLO asks for (1: compact STATE, 0: full)
+        self.states = StateExpander()  #: turns STATE_COMPACT (1.1) into State; see its counters
 
     @classmethod
     def open(cls, url: str, baudrate: int = DEFAULT_BAUD, timeout: float = 0.05) -> SerialLink:
@@ -77,10 +80,12 @@ class SerialLink:
     def send(self, msg: Message, session: int | None = None) -> int:
         """Encode and write one message; returns the header seq it was sent with."""
         seq = self.tx_seq
+        sess = self.session if session is None else session
         # A leading delimiter flushes whatever line noise the receiver holds, so that
         # noise can cost at most itself, never the next frame (spec.md 2).
-        frame = b"\x00" + encode(msg, self.session if session is None else session, seq)
+        frame = b"\x00" + encode(msg, sess, seq)
         self.tx_seq = (seq + 1) & 0xFFFF
+        self.states.sent(Frame(sess, seq, msg))
         try:
             self.port.write(frame)
         except (serial.SerialException, OSError) as exc:
@@ -103,7 +108,10 @@ class SerialLink:
             return []
         if self.rx_log is not None:
             self.rx_log.append(data)
-        return self.decoder.feed(data)
+        frames = self.states.expand(self.decoder.feed(data))
+        if self.states.take_request():  # a compact sample could not be verified
+            self.send(GetState())
+        return frames
 
     def wait_for(self, predicate: Any, timeout: float) -> tuple[Frame | None, list[Frame]]:
         """Receive until a frame satisfies ``predicate``; returns it and every frame seen."""
