@@ -4,7 +4,7 @@
 #include <string.h>
 
 /* CRC-32C table, reflected polynomial 0x82F63B78. */
-static const uint32_t crc_table[256] FP_ROM = {
+const uint32_t fp_crc_table[256] FP_ROM = {
     0x00000000UL, 0xF26B8303UL, 0xE13B70F7UL, 0x1350F3F4UL, 0xC79A971FUL, 0x35F1141CUL,
     0x26A1E7E8UL, 0xD4CA64EBUL, 0x8AD958CFUL, 0x78B2DBCCUL, 0x6BE22838UL, 0x9989AB3BUL,
     0x4D43CFD0UL, 0xBF284CD3UL, 0xAC78BF27UL, 0x5E133C24UL, 0x105EC76FUL, 0xE235446CUL,
@@ -53,25 +53,26 @@ static const uint32_t crc_table[256] FP_ROM = {
 #if defined(__AVR__) && defined(FP_CRC_IN_RAM)
 /* The AVR loop: the table split into four byte planes, 256-aligned in RAM, so that the
  * index needs no arithmetic: 22 cycles a byte instead of ~34 for the C loop. */
-static uint8_t crc_planes[4][256] __attribute__((aligned(256)));
+uint8_t fp_crc_planes[4][256] __attribute__((aligned(256)));
 static uint8_t crc_planes_ready;
 
-static void crc_planes_init(void) {
+void fp_crc_init(void) {
+    if (crc_planes_ready) {
+        return;
+    }
     for (uint16_t i = 0; i < 256; i++) {
-        uint32_t v = FP_ROM_U32(&crc_table[i]);
-        crc_planes[0][i] = (uint8_t)v;
-        crc_planes[1][i] = (uint8_t)(v >> 8);
-        crc_planes[2][i] = (uint8_t)(v >> 16);
-        crc_planes[3][i] = (uint8_t)(v >> 24);
+        uint32_t v = FP_ROM_U32(&fp_crc_table[i]);
+        fp_crc_planes[0][i] = (uint8_t)v;
+        fp_crc_planes[1][i] = (uint8_t)(v >> 8);
+        fp_crc_planes[2][i] = (uint8_t)(v >> 16);
+        fp_crc_planes[3][i] = (uint8_t)(v >> 24);
     }
     crc_planes_ready = 1;
 }
 
 uint32_t fp_crc32c(const uint8_t *data, size_t n, uint32_t crc) {
     uint32_t c = crc ^ 0xFFFFFFFFUL;
-    if (!crc_planes_ready) {
-        crc_planes_init();
-    }
+    fp_crc_init();
     if (n) {
         uint16_t count = (uint16_t)n;
         __asm__ __volatile__(
@@ -93,16 +94,18 @@ uint32_t fp_crc32c(const uint8_t *data, size_t n, uint32_t crc) {
             "sbci %B[n], 0\n\t"
             "brne 1b\n\t"
             : [c] "+r"(c), [n] "+d"(count), "+x"(data)
-            : [hi] "r"((uint8_t)((uint16_t)&crc_planes[0][0] >> 8))
+            : [hi] "r"((uint8_t)((uint16_t)&fp_crc_planes[0][0] >> 8))
             : "r30", "r31", "memory");
     }
     return c ^ 0xFFFFFFFFUL;
 }
 #else
+void fp_crc_init(void) {}
+
 uint32_t fp_crc32c(const uint8_t *data, size_t n, uint32_t crc) {
     uint32_t c = crc ^ 0xFFFFFFFFUL;
     while (n--) {
-        c = FP_ROM_U32(&crc_table[(uint8_t)(c ^ *data++)]) ^ (c >> 8);
+        c = fp_crc_step(c, *data++);
     }
     return c ^ 0xFFFFFFFFUL;
 }
@@ -258,6 +261,72 @@ static int get_valves(const uint8_t *p, fp_valves_t *v) {
     return bad;
 }
 
+/* STATE_COMPACT: t_us24 u24 | seq8 u8 | adc 16 x 10 bits | word u24 (di 12, state 2,
+ * flags 6, safe_out 1, 3 reserved zero bits) | cmd_seq u16 | cmd_age_us u16 | digest u16 */
+static uint8_t *put_compact(uint8_t *p, const fp_compact_t *c) {
+    p[0] = (uint8_t)c->t_us24;
+    p[1] = (uint8_t)(c->t_us24 >> 8);
+    p[2] = (uint8_t)(c->t_us24 >> 16);
+    p[3] = c->seq8;
+    p += 4;
+    for (uint8_t k = 0; k < FP_N_ADC; k += 4, p += 5) { /* 4 channels in 5 bytes */
+        const uint16_t *a = c->adc + k;
+        p[0] = (uint8_t)a[0];
+        p[1] = (uint8_t)((a[0] >> 8) & 3u) | (uint8_t)(a[1] << 2);
+        p[2] = (uint8_t)((a[1] >> 6) & 15u) | (uint8_t)(a[2] << 4);
+        p[3] = (uint8_t)((a[2] >> 4) & 63u) | (uint8_t)(a[3] << 6);
+        p[4] = (uint8_t)(a[3] >> 2);
+    }
+    p[0] = (uint8_t)c->di;
+    p[1] = (uint8_t)(((c->di >> 8) & 15u) | ((c->state & 3u) << 4) | ((c->flags & 3u) << 6));
+    p[2] = (uint8_t)(((c->flags >> 2) & 15u) | ((c->safe_out & 1u) << 4));
+    p = put16(p + 3, c->cmd_seq);
+    p = put16(p, c->cmd_age_us);
+    return put16(p, c->digest);
+}
+
+/* 0 if the reserved bits are zero. */
+static int get_compact(const uint8_t *p, fp_compact_t *c) {
+    c->t_us24 = (uint32_t)p[0] | ((uint32_t)p[1] << 8) | ((uint32_t)p[2] << 16);
+    c->seq8 = p[3];
+    p += 4;
+    for (uint8_t k = 0; k < FP_N_ADC; k += 4, p += 5) {
+        uint16_t *a = c->adc + k;
+        a[0] = (uint16_t)(p[0] | ((uint16_t)(p[1] & 3u) << 8));
+        a[1] = (uint16_t)((p[1] >> 2) | ((uint16_t)(p[2] & 15u) << 6));
+        a[2] = (uint16_t)((p[2] >> 4) | ((uint16_t)(p[3] & 63u) << 4));
+        a[3] = (uint16_t)((p[3] >> 6) | ((uint16_t)p[4] << 2));
+    }
+    c->di = (uint16_t)(p[0] | ((uint16_t)(p[1] & 15u) << 8));
+    c->state = (uint8_t)((p[1] >> 4) & 3u);
+    c->flags = (uint8_t)((p[1] >> 6) | ((p[2] & 15u) << 2));
+    c->safe_out = (uint8_t)((p[2] >> 4) & 1u);
+    c->cmd_seq = get16(p + 3);
+    c->cmd_age_us = get16(p + 5);
+    c->digest = get16(p + 7);
+    return (p[2] & 0xE0u) != 0;
+}
+
+uint16_t fp_valve_digest(const fp_valves_t *v) {
+    uint8_t block[4 + FP_N_VALVES];
+    put_valves(block, v);
+    return (uint16_t)fp_crc32c(block, sizeof block, 0);
+}
+
+void fp_compact_of(const fp_state_t *s, uint8_t safe_out, uint16_t digest, fp_compact_t *c) {
+    uint64_t age = s->t_us - s->cmd_t_us;
+    c->t_us24 = (uint32_t)s->t_us & 0xFFFFFFUL;
+    c->seq8 = (uint8_t)s->sample_seq;
+    memcpy(c->adc, s->adc, sizeof c->adc);
+    c->di = s->di;
+    c->state = s->state;
+    c->flags = s->flags;
+    c->safe_out = safe_out;
+    c->cmd_seq = s->cmd_seq;
+    c->cmd_age_us = age >= FP_CMD_AGE_UNKNOWN ? FP_CMD_AGE_UNKNOWN : (uint16_t)age;
+    c->digest = digest;
+}
+
 /* ------------------------------------------------------------------ payloads */
 int fp_payload_size(uint8_t type) {
     switch (type) {
@@ -266,7 +335,8 @@ int fp_payload_size(uint8_t type) {
     case FP_ARM:
     case FP_DISARM:
     case FP_ESTOP:
-    case FP_GET_COUNTERS: return 0;
+    case FP_GET_COUNTERS:
+    case FP_GET_STATE: return 0;
     case FP_CMD: return 24;
     case FP_PING: return 8;
     case FP_CAPS: return 22;
@@ -275,6 +345,8 @@ int fp_payload_size(uint8_t type) {
     case FP_COUNTERS: return 4 * FP_N_COUNTERS;
     case FP_PONG: return 24;
     case FP_ERROR: return 2;
+    case FP_STATE_COMPACT: return FP_COMPACT_SIZE;
+    case FP_COUNTERS_EXT: return 4 * FP_N_COUNTERS_EXT;
     default: return -1;
     }
 }
@@ -300,6 +372,7 @@ int fp_payload_pack(uint8_t type, const fp_msg_t *m, uint8_t *out) {
     case FP_DISARM:
     case FP_ESTOP:
     case FP_GET_COUNTERS:
+    case FP_GET_STATE:
         break;
     case FP_CMD:
         p = put32(p, m->cmd.answers);
@@ -346,17 +419,22 @@ int fp_payload_pack(uint8_t type, const fp_msg_t *m, uint8_t *out) {
         *p++ = s->flags;
         break;
     }
-    case FP_COUNTERS: {
+    case FP_COUNTERS:
+    case FP_COUNTERS_EXT: {
         const fp_counters_t *cs = &m->counters;
-        const uint32_t v[FP_N_COUNTERS] = {cs->frames_rx,  cs->frames_tx,    cs->crc_errors,
-                                           cs->framing_errors, cs->seq_gaps, cs->late_cmds,
-                                           cs->wdt_trips,  cs->rx_overflows, cs->rejected_cmds,
-                                           cs->worst_loop_us};
-        for (uint8_t i = 0; i < FP_N_COUNTERS; i++) {
+        const uint32_t v[FP_N_COUNTERS_EXT] = {
+            cs->frames_rx,   cs->frames_tx,     cs->crc_errors,    cs->framing_errors,
+            cs->seq_gaps,    cs->late_cmds,     cs->wdt_trips,     cs->rx_overflows,
+            cs->rejected_cmds, cs->worst_loop_us, cs->tx_dropped};
+        uint8_t n = type == FP_COUNTERS ? FP_N_COUNTERS : FP_N_COUNTERS_EXT;
+        for (uint8_t i = 0; i < n; i++) {
             p = put32(p, v[i]);
         }
         break;
     }
+    case FP_STATE_COMPACT:
+        p = put_compact(p, &m->compact);
+        break;
     case FP_PONG:
         p = put64(p, m->pong.host_t_us);
         p = put64(p, m->pong.device_rx_us);
@@ -409,6 +487,7 @@ fp_status_t fp_payload_unpack(uint8_t type, const uint8_t *p, size_t n, fp_msg_t
     case FP_DISARM:
     case FP_ESTOP:
     case FP_GET_COUNTERS:
+    case FP_GET_STATE:
         break;
     case FP_CMD:
         m->cmd.answers = get32(p);
@@ -462,17 +541,25 @@ fp_status_t fp_payload_unpack(uint8_t type, const uint8_t *p, size_t n, fp_msg_t
         }
         break;
     }
-    case FP_COUNTERS: {
+    case FP_COUNTERS:
+    case FP_COUNTERS_EXT: {
         fp_counters_t *c = &m->counters;
-        uint32_t *v[FP_N_COUNTERS] = {&c->frames_rx,  &c->frames_tx,    &c->crc_errors,
-                                      &c->framing_errors, &c->seq_gaps, &c->late_cmds,
-                                      &c->wdt_trips,  &c->rx_overflows, &c->rejected_cmds,
-                                      &c->worst_loop_us};
-        for (uint8_t i = 0; i < FP_N_COUNTERS; i++) {
+        uint32_t *v[FP_N_COUNTERS_EXT] = {
+            &c->frames_rx,     &c->frames_tx,     &c->crc_errors, &c->framing_errors,
+            &c->seq_gaps,      &c->late_cmds,     &c->wdt_trips,  &c->rx_overflows,
+            &c->rejected_cmds, &c->worst_loop_us, &c->tx_dropped};
+        uint8_t k = type == FP_COUNTERS ? FP_N_COUNTERS : FP_N_COUNTERS_EXT;
+        c->tx_dropped = 0;
+        for (uint8_t i = 0; i < k; i++) {
             *v[i] = get32(p + 4 * i);
         }
         break;
     }
+    case FP_STATE_COMPACT:
+        if (get_compact(p, &m->compact)) {
+            return FP_ST_PAYLOAD;
+        }
+        break;
     case FP_PONG:
         m->pong.host_t_us = get64(p);
         m->pong.device_rx_us = get64(p + 8);
@@ -510,6 +597,18 @@ uint8_t fp_encode(uint8_t type, uint16_t session, uint16_t seq, const fp_msg_t *
     return (uint8_t)e;
 }
 
+fp_status_t fp_decode_body(const uint8_t *raw, uint8_t len, fp_frame_t *out) {
+    out->ver = raw[0];
+    out->type = raw[1];
+    out->session = get16(raw + 2);
+    out->seq = get16(raw + 4);
+    if (out->ver != FP_FRAME_VERSION) {
+        return FP_ST_VERSION;
+    }
+    return fp_payload_unpack(out->type, raw + FP_HEADER_SIZE,
+                             (size_t)len - FP_HEADER_SIZE - FP_CRC_SIZE, &out->msg);
+}
+
 fp_status_t fp_decode_block(const uint8_t *block, size_t n, fp_frame_t *out) {
     uint8_t raw[FP_MTU];
     if (n > FP_MAX_COBS) {
@@ -529,43 +628,22 @@ fp_status_t fp_decode_block(const uint8_t *block, size_t n, fp_frame_t *out) {
     if (fp_crc32c(raw, body, 0) != get32(raw + body)) {
         return FP_ST_CRC;
     }
-    out->ver = raw[0];
-    out->type = raw[1];
-    out->session = get16(raw + 2);
-    out->seq = get16(raw + 4);
-    if (out->ver != FP_FRAME_VERSION) {
-        return FP_ST_VERSION;
-    }
-    return fp_payload_unpack(out->type, raw + FP_HEADER_SIZE, body - FP_HEADER_SIZE,
-                             &out->msg);
+    return fp_decode_body(raw, (uint8_t)len, out);
 }
 
 void fp_decoder_init(fp_decoder_t *d) {
+    fp_crc_init();
     d->len = 0;
-    d->overflow = 0;
+    d->left = 0;
+    d->zero = 0;
+    d->crc = 0xFFFFFFFFUL;
+    d->state = FP_DEC_IDLE;
 }
 
 fp_status_t fp_decoder_push(fp_decoder_t *d, uint8_t byte, fp_frame_t *out) {
-    if (byte == 0) {
-        uint8_t len = d->len;
-        d->len = 0;
-        if (d->overflow) {
-            d->overflow = 0;
-            return FP_ST_PENDING;
-        }
-        if (len == 0) {
-            return FP_ST_PENDING; /* idle fill */
-        }
-        return fp_decode_block(d->buf, len, out);
+    fp_status_t st = fp_decoder_step(d, byte);
+    if (st != FP_ST_OK) {
+        return st;
     }
-    if (d->overflow) {
-        return FP_ST_PENDING;
-    }
-    if (d->len >= FP_MAX_COBS) {
-        d->overflow = 1;
-        d->len = 0;
-        return FP_ST_OVERSIZE;
-    }
-    d->buf[d->len++] = byte;
-    return FP_ST_PENDING;
+    return fp_decode_body(d->body, d->len, out);
 }

@@ -1,10 +1,13 @@
-/* fp_codec.h - the fourphase wire codec in C (spec.md sections 2-4).
+/* fp_codec.h - the fourphase wire codec in C (spec.md sections 2-4), protocol 1.0 and 1.1.
  *
  * frame on the wire = COBS(body) 0x00;
  * body = ver u8 (=1) | type u8 | session u16 | seq u16 | payload | crc32c u32 LE.
  *
- * Caller-owned buffers only, no heap, no clock.  The same frames as the Python codec,
- * proven by the golden vectors in ../vectors (tests/test_codec.c).
+ * The streaming decoder is incremental: COBS and CRC-32C advance with every byte pushed
+ * (fp_decoder_step, cheap enough for a UART receive interrupt), so that when the
+ * delimiter arrives only the checks remain.  Caller-owned buffers only, no heap, no
+ * clock.  The same frames as the Python codec, proven by the golden vectors in
+ * ../vectors (tests/test_codec.c).
  */
 #ifndef FP_CODEC_H
 #define FP_CODEC_H
@@ -16,8 +19,11 @@
 
 #define FP_FRAME_VERSION 1u
 #define FP_PROTO_MAJOR 1u
-#define FP_PROTO_MINOR 0u
-#define FP_SCHEMA_HASH 0xC8B52970UL
+#define FP_PROTO_MINOR 1u                /* the newest minor; 1.0 is spoken too */
+#define FP_SCHEMA_HASH_1_0 0xC8B52970UL
+#define FP_SCHEMA_HASH_1_1 0xB7242D75UL
+#define FP_SCHEMA_HASH FP_SCHEMA_HASH_1_1
+#define FP_CRC_RESIDUE 0xB798B438UL      /* CRC register after a body and its own CRC */
 #define FP_HEADER_SIZE 6u
 #define FP_CRC_SIZE 4u
 #define FP_MTU 128u                                    /* largest body */
@@ -29,6 +35,8 @@
 #define FP_N_ADC 16u
 #define FP_N_DI 12u
 #define FP_ERROR_TEXT_MAX 64u
+#define FP_COMPACT_SIZE 33u              /* STATE_COMPACT payload */
+#define FP_CMD_AGE_UNKNOWN 0xFFFFu       /* cmd_age_us saturated */
 
 enum fp_type {
     FP_HELLO = 0x01,
@@ -39,12 +47,15 @@ enum fp_type {
     FP_CMD = 0x06,
     FP_PING = 0x07,
     FP_GET_COUNTERS = 0x08,
+    FP_GET_STATE = 0x09, /* 1.1 */
     FP_CAPS = 0x81,
     FP_ACK = 0x82,
     FP_STATE = 0x83,
     FP_COUNTERS = 0x84,
     FP_PONG = 0x85,
-    FP_ERROR = 0x86
+    FP_ERROR = 0x86,
+    FP_STATE_COMPACT = 0x87, /* 1.1 */
+    FP_COUNTERS_EXT = 0x88   /* 1.1 */
 };
 
 enum fp_valve_mode { FP_LOCK = 0, FP_EXTEND = 1, FP_CONTRACT = 2 };
@@ -123,16 +134,29 @@ typedef struct {
     uint8_t state, flags;
 } fp_state_t;
 
+/* STATE_COMPACT (1.1): a sample with the low bits of t_us and sample_seq, 10-bit A/D,
+ * and the applied outputs confirmed by cmd_seq, a source bit and a digest. */
+typedef struct {
+    uint32_t t_us24; /* low 24 bits of t_us */
+    uint8_t seq8;    /* low 8 bits of sample_seq */
+    uint16_t adc[FP_N_ADC];
+    uint16_t di;
+    uint8_t state, flags;
+    uint8_t safe_out; /* 1: the outputs driven are the safe outputs, 0: CMD cmd_seq's */
+    uint16_t cmd_seq, cmd_age_us, digest;
+} fp_compact_t;
+
 typedef struct {
     uint8_t ref_type;
     uint16_t ref_seq;
     uint8_t status;
 } fp_ack_t;
 
-#define FP_N_COUNTERS 10u
+#define FP_N_COUNTERS 10u     /* COUNTERS (1.0) */
+#define FP_N_COUNTERS_EXT 11u /* COUNTERS_EXT (1.1): and tx_dropped */
 typedef struct {
     uint32_t frames_rx, frames_tx, crc_errors, framing_errors, seq_gaps, late_cmds,
-        wdt_trips, rx_overflows, rejected_cmds, worst_loop_us;
+        wdt_trips, rx_overflows, rejected_cmds, worst_loop_us, tx_dropped;
 } fp_counters_t;
 
 typedef struct {
@@ -155,6 +179,7 @@ typedef union {
     fp_config_t config;
     fp_cmd_t cmd;
     fp_state_t state;
+    fp_compact_t compact;
     fp_ack_t ack;
     fp_counters_t counters;
     fp_ping_t ping;
@@ -168,15 +193,38 @@ typedef struct {
     fp_msg_t msg;
 } fp_frame_t;
 
-/* Streaming decoder state: bytes of the COBS block being received. */
+/* Incremental streaming decoder: the body decoded so far and its running CRC. */
+enum { FP_DEC_IDLE = 0, FP_DEC_BODY, FP_DEC_SKIP, FP_DEC_DONE };
 typedef struct {
-    uint8_t buf[FP_MAX_COBS];
-    uint8_t len;
-    uint8_t overflow; /* block too long: drop everything up to the next delimiter */
+    uint8_t body[FP_MTU]; /* decoded bytes (header, payload, CRC) */
+    uint8_t len;          /* bytes in body */
+    uint8_t left;         /* data bytes still to come in the current COBS block */
+    uint8_t zero;         /* the current block (code < 0xFF) ends with an implied 0x00 */
+    uint8_t state;        /* FP_DEC_*: SKIP drops bytes up to the delimiter */
+    uint32_t crc;         /* CRC-32C register over body */
 } fp_decoder_t;
 
 /* CRC-32C; pass 0 to start, a previous result to continue. */
 uint32_t fp_crc32c(const uint8_t *data, size_t n, uint32_t crc);
+/* Build the lookup tables (the AVR keeps them in RAM); fp_crc32c does it when needed,
+ * fp_decoder_init too: call it before pushing bytes from an interrupt. */
+void fp_crc_init(void);
+
+/* One table step of the CRC-32C register (no initial or final inversion). */
+#if defined(__AVR__) && defined(FP_CRC_IN_RAM)
+extern uint8_t fp_crc_planes[4][256];
+static inline uint32_t fp_crc_step(uint32_t c, uint8_t b) {
+    uint8_t i = (uint8_t)((uint8_t)c ^ b);
+    uint32_t t = ((uint32_t)fp_crc_planes[3][i] << 24) | ((uint32_t)fp_crc_planes[2][i] << 16) |
+                 ((uint32_t)fp_crc_planes[1][i] << 8) | fp_crc_planes[0][i];
+    return t ^ (c >> 8);
+}
+#else
+extern const uint32_t fp_crc_table[256] FP_ROM;
+static inline uint32_t fp_crc_step(uint32_t c, uint8_t b) {
+    return FP_ROM_U32(&fp_crc_table[(uint8_t)(c ^ b)]) ^ (c >> 8);
+}
+#endif
 
 /* COBS-encode n bytes into out (room for n + n/254 + 1); returns the encoded length. */
 size_t fp_cobs_encode(const uint8_t *in, size_t n, uint8_t *out);
@@ -197,15 +245,77 @@ fp_status_t fp_payload_unpack(uint8_t type, const uint8_t *p, size_t n, fp_msg_t
 uint8_t fp_encode(uint8_t type, uint16_t session, uint16_t seq, const fp_msg_t *msg,
                   uint8_t *out);
 
-/* Decode one COBS block (without its delimiter), checks in spec order. */
+/* Decode one COBS block (without its delimiter), checks in spec order (all at once: the
+ * reference the incremental decoder is fuzzed against). */
 fp_status_t fp_decode_block(const uint8_t *block, size_t n, fp_frame_t *out);
+/* The checks after the CRC: ver, type, payload (a body whose CRC was checked). */
+fp_status_t fp_decode_body(const uint8_t *body, uint8_t len, fp_frame_t *out);
 
 void fp_decoder_init(fp_decoder_t *d);
-/* Push one received byte: FP_ST_PENDING while a frame is incomplete (and for idle
- * delimiters), FP_ST_OK with *out filled when a frame completed, or the reason the
- * completed (or overlong) frame was dropped. An overlong block is reported once, when
- * it crosses FP_MAX_COBS bytes; the rest of it up to the delimiter is discarded. */
+
+/* Push one received byte, advancing COBS and the CRC: FP_ST_PENDING while a frame is
+ * incomplete (and for idle delimiters); at the delimiter FP_ST_OK if d->body holds
+ * d->len bytes (10..128) whose CRC is good, else the reason the frame was dropped
+ * (COBS, SHORT, CRC).  A body growing past the MTU is reported once as FP_ST_OVERSIZE and
+ * the rest of it, up to the delimiter, discarded.  The body stays valid until the next
+ * byte is pushed.  Small and inline: meant for a receive interrupt. */
+static inline fp_status_t fp_decoder_step(fp_decoder_t *d, uint8_t b) {
+    uint8_t st = d->state;
+    if (st == FP_DEC_DONE) { /* the previous push ended a frame: start a new one */
+        d->len = 0;
+        d->left = 0;
+        d->zero = 0;
+        d->crc = 0xFFFFFFFFUL;
+        d->state = st = FP_DEC_IDLE;
+    }
+    if (b == 0) {
+        if (st == FP_DEC_IDLE) {
+            return FP_ST_PENDING; /* idle fill */
+        }
+        d->state = FP_DEC_DONE;
+        if (st == FP_DEC_SKIP) {
+            return FP_ST_PENDING; /* the oversize frame was reported already */
+        }
+        if (d->left) {
+            return FP_ST_COBS; /* the last block was cut short */
+        }
+        if (d->len < FP_HEADER_SIZE + FP_CRC_SIZE) {
+            return FP_ST_SHORT;
+        }
+        return d->crc == FP_CRC_RESIDUE ? FP_ST_OK : FP_ST_CRC;
+    }
+    if (st == FP_DEC_SKIP) {
+        return FP_ST_PENDING;
+    }
+    if (d->left == 0) { /* a code byte: the previous block's implied zero is data now */
+        uint8_t z = d->zero;
+        d->left = (uint8_t)(b - 1u);
+        d->zero = b != 0xFFu;
+        d->state = FP_DEC_BODY;
+        if (!z) {
+            return FP_ST_PENDING;
+        }
+        b = 0;
+    } else {
+        d->left--;
+    }
+    if (d->len >= FP_MTU) {
+        d->state = FP_DEC_SKIP;
+        return FP_ST_OVERSIZE;
+    }
+    d->body[d->len++] = b;
+    d->crc = fp_crc_step(d->crc, b);
+    return FP_ST_PENDING;
+}
+
+/* fp_decoder_step, and for a good frame fp_decode_body into *out: FP_ST_OK with *out
+ * filled, FP_ST_PENDING, or the reason the frame was dropped. */
 fp_status_t fp_decoder_push(fp_decoder_t *d, uint8_t byte, fp_frame_t *out);
+
+/* STATE_COMPACT's digest: the low 16 bits of the CRC-32C of the packed valve block. */
+uint16_t fp_valve_digest(const fp_valves_t *v);
+/* The compact form of a full sample (safe_out: the outputs are the safe outputs). */
+void fp_compact_of(const fp_state_t *s, uint8_t safe_out, uint16_t digest, fp_compact_t *c);
 
 /* RFC 1982 on u16: is a newer than b? */
 static inline int fp_seq_newer(uint16_t a, uint16_t b) {

@@ -1,4 +1,4 @@
-/* fp_device.c - device state machine, watchdog, sampling schedule, counters. */
+/* fp_device.c - device state machine, watchdog, sampling schedule, link budget, counters. */
 #include "fp_device.h"
 
 #include <string.h>
@@ -55,6 +55,7 @@ const char *fp_config_check(const fp_config_t *cfg, uint16_t max_rate_hz, char *
         t_dec(&t, cfg->rate_hz);
         t_str(&t, " outside 1..");
         t_dec(&t, max_rate_hz);
+        t_str(&t, " (CAPS max_rate_hz)");
     } else if (cfg->t1_stale_ms < 1) {
         t_str(&t, "t1_stale_ms must be >= 1");
     } else if (!(cfg->t1_stale_ms < cfg->t2_watchdog_ms && cfg->t2_watchdog_ms <= 10000u)) {
@@ -76,15 +77,41 @@ const char *fp_config_check(const fp_config_t *cfg, uint16_t max_rate_hz, char *
     return buf;
 }
 
+uint16_t fp_link_max_rate(uint32_t bits_per_s, uint8_t minor, uint16_t scan_max_hz) {
+    if (bits_per_s == 0) {
+        return scan_max_hz;
+    }
+    uint32_t per256 = minor >= 1 ? (FP_FULL_EVERY - 1u) * FP_COMPACT_FRAME_BYTES + FP_STATE_FRAME_BYTES
+                                 : FP_FULL_EVERY * FP_STATE_FRAME_BYTES;
+    uint64_t state = (uint64_t)FP_LINK_SHARE_PCT * bits_per_s * 256u / (1000u * (uint64_t)per256);
+    uint64_t cmd = (uint64_t)FP_LINK_SHARE_PCT * bits_per_s / (1000u * FP_CMD_FRAME_BYTES);
+    uint64_t r = scan_max_hz;
+    if (state < r) {
+        r = state;
+    }
+    if (cmd < r) {
+        r = cmd;
+    }
+    return (uint16_t)r;
+}
+
+static void inc(uint32_t *c) {
+    if (*c != 0xFFFFFFFFUL) {
+        (*c)++;
+    }
+}
+
 /* ------------------------------------------------------------------ sending */
-static void send(fp_device_t *dev, uint8_t type, const fp_msg_t *msg) {
+static uint8_t send(fp_device_t *dev, uint8_t type, const fp_msg_t *msg) {
     uint8_t out[FP_MAX_ENCODED];
     uint8_t n = fp_encode(type, dev->session, dev->tx_seq, msg, out);
     dev->tx_seq++;
-    if (dev->counters.frames_tx != 0xFFFFFFFFUL) {
-        dev->counters.frames_tx++;
+    if (!dev->hal.send(dev->hal.ctx, out, n)) {
+        inc(&dev->counters.tx_dropped); /* no room: never wait for it */
+        return 0;
     }
-    dev->hal.send(dev->hal.ctx, out, n);
+    inc(&dev->counters.frames_tx);
+    return 1;
 }
 
 static void send_ack(fp_device_t *dev, uint8_t ref_type, uint16_t ref_seq) {
@@ -109,12 +136,6 @@ static void send_error_str(fp_device_t *dev, uint8_t code, uint8_t ref_type, con
     send_error(dev, code, ref_type, s, (uint8_t)strlen(s));
 }
 
-static void inc(uint32_t *c) {
-    if (*c != 0xFFFFFFFFUL) {
-        (*c)++;
-    }
-}
-
 /* ------------------------------------------------------------------ outputs */
 static void safe_outputs(fp_device_t *dev) {
     for (uint8_t i = 0; i < FP_N_VALVES; i++) {
@@ -122,6 +143,7 @@ static void safe_outputs(fp_device_t *dev) {
         dev->outputs.mode[i] = m;
         dev->outputs.duty[i] = m == FP_LOCK ? 0 : 100;
     }
+    dev->outputs_from_cmd = 0;
     dev->outputs_gen++;
 }
 
@@ -146,13 +168,14 @@ static void set_default_config(fp_device_t *dev) {
 }
 
 void fp_device_init(fp_device_t *dev, const fp_hal_t *hal, uint32_t boot_count,
-                    uint8_t reset_cause, uint16_t max_rate_hz) {
+                    uint8_t reset_cause, uint16_t scan_max_hz, uint32_t bits_per_s) {
     memset(dev, 0, sizeof *dev);
     dev->hal = *hal;
     fp_decoder_init(&dev->decoder);
     dev->boot_count = boot_count;
     dev->reset_cause = reset_cause;
-    dev->max_rate_hz = max_rate_hz;
+    dev->max_rate_hz[0] = fp_link_max_rate(bits_per_s, 0, scan_max_hz);
+    dev->max_rate_hz[1] = fp_link_max_rate(bits_per_s, 1, scan_max_hz);
     dev->state = FP_SAFE;
     set_default_config(dev);
     safe_outputs(dev);
@@ -164,21 +187,27 @@ static void on_hello(fp_device_t *dev, const fp_frame_t *f, uint64_t now) {
     char buf[FP_ERROR_TEXT_MAX];
     text_t t = {buf, 0, sizeof buf};
     uint8_t code = 0;
+    static const char speaks[] = " not supported; device speaks 1.0 and 1.1";
+    uint32_t want = h->proto_minor == 0 ? FP_SCHEMA_HASH_1_0 : FP_SCHEMA_HASH_1_1;
     safe_outputs(dev);
     if (h->proto_major != FP_PROTO_MAJOR) {
         code = FP_E_VERSION_MISMATCH;
         t_str(&t, "protocol major ");
         t_dec(&t, h->proto_major);
-        t_str(&t, " not supported; device speaks ");
-        t_dec(&t, FP_PROTO_MAJOR);
-        t_str(&t, ".");
-        t_dec(&t, FP_PROTO_MINOR);
-    } else if (h->schema_hash != FP_SCHEMA_HASH) {
+        t_str(&t, speaks);
+    } else if (h->proto_minor > FP_PROTO_MINOR) {
+        code = FP_E_VERSION_MISMATCH;
+        t_str(&t, "protocol 1.");
+        t_dec(&t, h->proto_minor);
+        t_str(&t, speaks);
+    } else if (h->schema_hash != want) {
         code = FP_E_SCHEMA_MISMATCH;
         t_str(&t, "schema ");
         t_hex32(&t, h->schema_hash);
-        t_str(&t, " differs from device ");
-        t_hex32(&t, FP_SCHEMA_HASH);
+        t_str(&t, " differs from device 1.");
+        t_dec(&t, h->proto_minor);
+        t_str(&t, " ");
+        t_hex32(&t, want);
     } else if (h->session == 0 || f->session != h->session) {
         code = FP_E_BAD_VALUE;
         t_str(&t, "requested session must be 1..65535 (header too)");
@@ -191,6 +220,8 @@ static void on_hello(fp_device_t *dev, const fp_frame_t *f, uint64_t now) {
         return;
     }
     dev->session = h->session;
+    dev->minor = h->proto_minor;
+    dev->want_full = 0;
     set_default_config(dev);
     safe_outputs(dev);
     dev->state = FP_CONFIGURED;
@@ -205,7 +236,7 @@ static void on_hello(fp_device_t *dev, const fp_frame_t *f, uint64_t now) {
     fp_msg_t m;
     fp_caps_t *c = &m.caps;
     c->proto_major = FP_PROTO_MAJOR;
-    c->proto_minor = FP_PROTO_MINOR;
+    c->proto_minor = dev->minor;
     c->fw_major = FP_FW_MAJOR;
     c->fw_minor = FP_FW_MINOR;
     c->fw_patch = FP_FW_PATCH;
@@ -214,9 +245,9 @@ static void on_hello(fp_device_t *dev, const fp_frame_t *f, uint64_t now) {
     c->n_adc = FP_N_ADC;
     c->n_di = FP_N_DI;
     c->adc_bits = 10;
-    c->max_rate_hz = dev->max_rate_hz;
+    c->max_rate_hz = dev->max_rate_hz[dev->minor];
     c->mtu = FP_MTU;
-    c->schema_hash = FP_SCHEMA_HASH;
+    c->schema_hash = want;
     c->boot_count = dev->boot_count;
     send(dev, FP_CAPS, &m);
 }
@@ -233,13 +264,15 @@ static void on_config(fp_device_t *dev, const fp_frame_t *f) {
         return;
     }
     char buf[FP_ERROR_TEXT_MAX];
-    const char *problem = fp_config_check(&f->msg.config, dev->max_rate_hz, buf, sizeof buf);
+    const char *problem =
+        fp_config_check(&f->msg.config, dev->max_rate_hz[dev->minor], buf, sizeof buf);
     if (problem) {
         send_error_str(dev, FP_E_BAD_CONFIG, FP_CONFIG, problem);
         return;
     }
     set_config(dev, &f->msg.config);
     safe_outputs(dev);
+    dev->want_full = 1; /* 1.1: the first sample after a CONFIG goes in full */
     send_ack(dev, FP_CONFIG, f->seq);
 }
 
@@ -255,6 +288,7 @@ static void on_cmd(fp_device_t *dev, const fp_frame_t *f, uint64_t now) {
         dev->outputs = f->msg.cmd.valves;
         dev->outputs_gen++; /* the shell re-plans its PWM only on a change */
     }
+    dev->outputs_from_cmd = 1;
     dev->cmd_seq = f->seq;
     dev->cmd_t_us = now;
     dev->last_valid_us = now;
@@ -318,23 +352,44 @@ static void handle(fp_device_t *dev, const fp_frame_t *f, uint64_t now) {
         send_ack(dev, FP_ARM, f->seq);
         break;
     case FP_DISARM:
-        go_safe(dev, 0);
-        dev->state = FP_CONFIGURED;
+        /* latched SAFE is left only by ARM or a HELLO: there DISARM changes nothing, so
+         * LATCHED and ESTOP/WATCHDOG stay visible (spec.md 5) */
+        if (dev->state != FP_SAFE) {
+            go_safe(dev, 0);
+            dev->state = FP_CONFIGURED;
+        }
         send_ack(dev, FP_DISARM, f->seq);
         break;
     case FP_GET_COUNTERS: {
         fp_msg_t m;
         m.counters = dev->counters;
-        send(dev, FP_COUNTERS, &m);
+        send(dev, dev->minor >= 1 ? FP_COUNTERS_EXT : FP_COUNTERS, &m);
         break;
     }
+    case FP_GET_STATE:
+        if (dev->minor >= 1) {
+            dev->want_full = 1;
+        } else {
+            inc(&dev->counters.framing_errors); /* not a 1.0 message: dropped as 1.0 would */
+        }
+        break;
     default:
         break;
     }
 }
 
 void fp_device_rx_byte(fp_device_t *dev, uint8_t byte, uint64_t now_us) {
-    fp_status_t st = fp_decoder_push(&dev->decoder, byte, &dev->frame);
+    fp_status_t st = fp_decoder_step(&dev->decoder, byte);
+    if (st != FP_ST_PENDING) {
+        fp_device_rx_frame(dev, st, dev->decoder.body, dev->decoder.len, now_us);
+    }
+}
+
+void fp_device_rx_frame(fp_device_t *dev, fp_status_t st, const uint8_t *body, uint8_t len,
+                        uint64_t now_us) {
+    if (st == FP_ST_OK) {
+        st = fp_decode_body(body, len, &dev->frame);
+    }
     if (st == FP_ST_PENDING) {
         return;
     }
@@ -364,9 +419,7 @@ void fp_device_rx_byte(fp_device_t *dev, uint8_t byte, uint64_t now_us) {
 
 void fp_device_rx(fp_device_t *dev, const uint8_t *data, uint16_t n, uint64_t now_us) {
     for (uint16_t i = 0; i < n; i++) {
-        if (!fp_device_rx_fast(dev, data[i])) {
-            fp_device_rx_byte(dev, data[i], now_us);
-        }
+        fp_device_rx_byte(dev, data[i], now_us);
     }
 }
 
@@ -427,7 +480,25 @@ void fp_device_sample(fp_device_t *dev, uint64_t now_us, const uint16_t adc[FP_N
     s->applied = dev->outputs;
     s->state = dev->state;
     s->flags = flags;
-    send(dev, FP_STATE, &m);
+    uint8_t full = dev->minor == 0 || dev->want_full || (uint8_t)s->sample_seq == 0 ||
+                   dev->config.rate_hz < FP_COMPACT_MIN_RATE_HZ;
+    uint16_t room = dev->hal.room ? dev->hal.room(dev->hal.ctx) : 0xFFFFu;
+    if (room < (full ? FP_STATE_FRAME_BYTES : FP_COMPACT_FRAME_BYTES) + FP_TX_RESERVE) {
+        inc(&dev->counters.tx_dropped); /* never wait for room: drop this sample */
+        dev->tx_seq++;                  /* (the host sees the gap) */
+    } else if (full) {
+        dev->want_full = 0;
+        send(dev, FP_STATE, &m);
+    } else {
+        if (dev->digest_gen != dev->outputs_gen || !dev->sampled_digest) {
+            dev->digest = fp_valve_digest(&dev->outputs);
+            dev->digest_gen = dev->outputs_gen;
+            dev->sampled_digest = 1;
+        }
+        fp_msg_t c;
+        fp_compact_of(s, (uint8_t)!dev->outputs_from_cmd, dev->digest, &c.compact);
+        send(dev, FP_STATE_COMPACT, &c);
+    }
     uint32_t period = dev->period_us;
     dev->next_sample_us += period;
     if (now_us >= dev->next_sample_us + period) {

@@ -1,10 +1,12 @@
 /* fp_device.h - the device side of the contract (spec.md sections 5-6), sans-I/O.
  *
  * State machine (SAFE / CONFIGURED / ARMED / STALE, latched SAFE, ESTOP), the T1/T2
- * command watchdog, sampling schedule and counters.  It never reads a clock or touches a
- * pin: the shell passes device time into every call, feeds received bytes, supplies the
- * A/D and debounced inputs at sampling time, and drives the coils from `outputs`
- * (rebuilding its PWM plan whenever `outputs_gen` changes).
+ * command watchdog, sampling schedule (full STATE or STATE_COMPACT), the link budget and
+ * counters, in protocol 1.0 and 1.1 sessions.  It never reads a clock or touches a pin:
+ * the shell passes device time into every call, feeds received bytes (or whole frames it
+ * decoded as they arrived), supplies the A/D and debounced inputs at sampling time, and
+ * drives the coils from `outputs` (rebuilding its PWM plan whenever `outputs_gen`
+ * changes).  A STATE for which the transmit buffer has no room is dropped and counted.
  */
 #ifndef FP_DEVICE_H
 #define FP_DEVICE_H
@@ -15,8 +17,18 @@
 #include "fp_hal.h"
 
 #define FP_FW_MAJOR 0u
-#define FP_FW_MINOR 1u
+#define FP_FW_MINOR 2u
 #define FP_FW_PATCH 0u
+
+/* Link budget (spec.md 6): the sample stream may use this share of each direction. */
+#define FP_LINK_SHARE_PCT 90u
+#define FP_FULL_EVERY 256u         /* 1.1: samples with sample_seq % 256 == 0 go full */
+#define FP_COMPACT_MIN_RATE_HZ 16u /* 1.1: below this rate every sample goes full */
+#define FP_STATE_FRAME_BYTES 90u
+#define FP_COMPACT_FRAME_BYTES 45u
+#define FP_CMD_FRAME_BYTES 37u     /* with the host's leading delimiter */
+/* A STATE is queued only if this much room stays free after it for replies. */
+#define FP_TX_RESERVE (2u * FP_MAX_ENCODED)
 
 typedef struct {
     fp_hal_t hal;
@@ -25,11 +37,16 @@ typedef struct {
 
     uint8_t state;    /* enum fp_dev_state */
     uint16_t session; /* 0 = none */
+    uint8_t minor;    /* protocol minor of the session */
     uint8_t latched, flag_estop, flag_wdt;
     fp_config_t config;
     uint32_t period_us, t1_us, t2_us; /* derived from config */
     fp_valves_t outputs;  /* what the coils are driven to now */
     uint16_t outputs_gen; /* +1 whenever outputs or the PWM period change */
+    uint8_t outputs_from_cmd; /* outputs are a CMD's (0: the safe outputs) */
+    uint8_t want_full;        /* 1.1: send the next sample as a full STATE */
+    uint16_t digest, digest_gen; /* fp_valve_digest(&outputs), valid at outputs_gen */
+    uint8_t sampled_digest;      /* digest was computed at least once */
 
     uint16_t tx_seq;
     uint32_t sample_seq;
@@ -46,28 +63,28 @@ typedef struct {
 
     uint32_t boot_count;
     uint8_t reset_cause;
-    uint16_t max_rate_hz;
+    uint16_t max_rate_hz[2]; /* CAPS max_rate_hz of a 1.0 and of a 1.1 session */
     fp_counters_t counters;
 } fp_device_t;
 
-/* Boot: SAFE, no session, safe outputs, not streaming. */
+/* The highest rate a line of bits_per_s carries in a 1.minor session (spec.md 6), never
+ * above scan_max_hz (the device's own limit, its A/D scan); bits_per_s 0: no line limit. */
+uint16_t fp_link_max_rate(uint32_t bits_per_s, uint8_t minor, uint16_t scan_max_hz);
+
+/* Boot: SAFE, no session, safe outputs, not streaming.  scan_max_hz and bits_per_s give
+ * the rate limits (fp_link_max_rate). */
 void fp_device_init(fp_device_t *dev, const fp_hal_t *hal, uint32_t boot_count,
-                    uint8_t reset_cause, uint16_t max_rate_hz);
+                    uint8_t reset_cause, uint16_t scan_max_hz, uint32_t bits_per_s);
 
 /* One byte from the host, received at device time now_us (replies are sent at once). */
 void fp_device_rx_byte(fp_device_t *dev, uint8_t byte, uint64_t now_us);
 void fp_device_rx(fp_device_t *dev, const uint8_t *data, uint16_t n, uint64_t now_us);
 
-/* The common case of a byte inside a frame, inline (one store); returns 0 if the byte
- * needs fp_device_rx_byte (a delimiter, or a block grown too long). */
-static inline uint8_t fp_device_rx_fast(fp_device_t *dev, uint8_t byte) {
-    fp_decoder_t *d = &dev->decoder;
-    if (byte != 0 && !d->overflow && d->len < FP_MAX_COBS) {
-        d->buf[d->len++] = byte;
-        return 1;
-    }
-    return 0;
-}
+/* A frame the shell decoded itself as its bytes arrived (fp_decoder_step, e.g. in the
+ * receive interrupt): status is what the delimiter gave (FP_ST_OK: body holds len bytes
+ * with a good CRC), handled at device time now_us.  fp_device_rx_byte ends here too. */
+void fp_device_rx_frame(fp_device_t *dev, fp_status_t status, const uint8_t *body,
+                        uint8_t len, uint64_t now_us);
 
 /* Let time pass: the T1/T2 watchdog. Call at least once per millisecond. */
 void fp_device_poll(fp_device_t *dev, uint64_t now_us);
@@ -82,7 +99,7 @@ void fp_device_sample(fp_device_t *dev, uint64_t now_us, const uint16_t adc[FP_N
 /* The defaults a HELLO restores (spec.md section 4, CONFIG). */
 void fp_config_defaults(fp_config_t *cfg);
 
-/* NULL if cfg is valid, else a static text naming the field (written into buf). */
+/* NULL if cfg is valid, else a text naming the field and its limit (written into buf). */
 const char *fp_config_check(const fp_config_t *cfg, uint16_t max_rate_hz, char *buf,
                             uint8_t cap);
 

@@ -11,12 +11,15 @@
 #include <stdint.h>
 
 /* Send one whole encoded frame (COBS body + 0x00 delimiter, at most FP_MAX_ENCODED
- * bytes).  The implementation must accept it entirely (it may block until there is room
- * in its transmit buffer). */
-typedef void (*fp_send_fn)(void *ctx, const uint8_t *frame, uint8_t len);
+ * bytes): queue it entirely and return 1, or, if there is no room for all of it, queue
+ * nothing and return 0.  It must never wait for room (transmit never blocks the core). */
+typedef uint8_t (*fp_send_fn)(void *ctx, const uint8_t *frame, uint8_t len);
+/* Free bytes in the transmit buffer now (NULL: unlimited, e.g. host tests). */
+typedef uint16_t (*fp_room_fn)(void *ctx);
 
 typedef struct {
     fp_send_fn send;
+    fp_room_fn room;
     void *ctx;
 } fp_hal_t;
 

@@ -8,8 +8,9 @@ from collections.abc import Iterator
 import pytest
 import serial
 
-from firmware_proto import SCHEMA_HASH, FrameDecoder, encode
+from firmware_proto import SCHEMA_HASH, SCHEMA_HASH_1_0, FrameDecoder, encode
 from firmware_proto.codec import Frame
+from firmware_proto.expander import StateExpander
 from firmware_proto.messages import (
     Arm,
     Caps,
@@ -19,6 +20,7 @@ from firmware_proto.messages import (
     Message,
     ResetCause,
     State,
+    StateCompact,
     Valve,
     ValveMode,
 )
@@ -37,21 +39,26 @@ HALF_MIXED = tuple(Valve(ValveMode(1 + i % 2), 10 + 5 * i) for i in range(16))
 
 
 class Host:
-    """A minimal host on the board's pty."""
+    """A minimal host on the board's pty (compact samples expanded, as the gateway does)."""
 
     def __init__(self, url: str) -> None:
         self.port = serial.serial_for_url(url, baudrate=1_000_000, timeout=0.01)
         self.decoder = FrameDecoder()
+        self.expander = StateExpander()
         self.seq = 0
+        self.raw: list[Frame] = []  #: every frame as it came (compact ones unexpanded)
 
     def send(self, msg: Message, session: int = SESSION) -> None:
+        self.expander.sent(Frame(session, self.seq, msg))
         self.port.write(encode(msg, session, self.seq))
         self.seq += 1
 
     def frames(self, seconds: float) -> Iterator[Frame]:
         end = time.monotonic() + seconds
         while time.monotonic() < end:
-            yield from self.decoder.feed(self.port.read(self.port.in_waiting or 1))
+            got = self.decoder.feed(self.port.read(self.port.in_waiting or 1))
+            self.raw += got
+            yield from self.expander.expand(got)
 
     def first(self, kind: type, seconds: float = 2.0) -> Frame:
         for f in self.frames(seconds):
@@ -73,7 +80,7 @@ def board(plant: HeldPlant) -> Iterator[SimavrBoard]:
 
 def test_the_board_boots_safe_and_answers_hello_with_power_on_caps(board: SimavrBoard) -> None:
     host = Host(board.url)
-    host.send(Hello(1, 0, SESSION, SCHEMA_HASH))
+    host.send(Hello(1, 1, SESSION, SCHEMA_HASH))
     caps = host.first(Caps)
     assert caps.session == SESSION
     assert isinstance(caps.msg, Caps)
@@ -89,7 +96,7 @@ def test_plant_inputs_reach_the_state_and_commands_reach_the_coils(
     adc = [(37 * i + 5) % 1024 for i in range(16)]
     plant.set_inputs(adc=adc, di=0b1010_0101_1100)
     host = Host(board.url)
-    host.send(Hello(1, 0, SESSION, SCHEMA_HASH))
+    host.send(Hello(1, 1, SESSION, SCHEMA_HASH))
     host.send(Arm())
     last: State | None = None
     for f in host.frames(0.5):
@@ -106,13 +113,28 @@ def test_plant_inputs_reach_the_state_and_commands_reach_the_coils(
     stats = board.stats()
     assert stats.values["both_on"] == 0
     assert stats.section("sample")[0] > 20
+    compact = [f for f in host.raw if isinstance(f.msg, StateCompact)]
+    assert len(compact) > 50, "a 1.1 session streams compact samples"
+    assert host.expander.counters.dropped == 0 and host.expander.counters.expanded >= len(
+        compact)
+
+
+def test_a_1_0_host_still_gets_full_states_from_the_1_1_firmware(board: SimavrBoard) -> None:
+    host = Host(board.url)
+    host.send(Hello(1, 0, SESSION, SCHEMA_HASH_1_0))
+    caps = host.first(Caps).msg
+    assert isinstance(caps, Caps)
+    assert (caps.proto_minor, caps.schema_hash) == (0, SCHEMA_HASH_1_0)
+    list(host.frames(0.3))
+    kinds = {type(f.msg) for f in host.raw}
+    assert State in kinds and StateCompact not in kinds
 
 
 def test_a_reset_reboots_safe_with_the_boot_count_up_and_an_external_cause(
     board: SimavrBoard, plant: HeldPlant
 ) -> None:
     host = Host(board.url)
-    host.send(Hello(1, 0, SESSION, SCHEMA_HASH))
+    host.send(Hello(1, 1, SESSION, SCHEMA_HASH))
     host.send(Arm())
     for f in host.frames(0.2):
         if isinstance(f.msg, State):
@@ -122,7 +144,7 @@ def test_a_reset_reboots_safe_with_the_boot_count_up_and_an_external_cause(
     list(host.frames(0.05))  # what was sent before the reset
     assert plant.drive == (0.0,) * 16
     assert [f for f in host.frames(0.1) if isinstance(f.msg, State)] == []
-    host.send(Hello(1, 0, SESSION + 1, SCHEMA_HASH), session=SESSION + 1)
+    host.send(Hello(1, 1, SESSION + 1, SCHEMA_HASH), session=SESSION + 1)
     caps = host.first(Caps).msg
     assert isinstance(caps, Caps)
     assert caps.boot_count == 2
@@ -161,7 +183,7 @@ def test_a_bouncing_switch_is_debounced_before_it_reaches_the_state() -> None:
     plant = BouncingSwitch()
     with SimavrBoard(plant=plant, lockstep=True) as board:
         host = Host(board.url)
-        host.send(Hello(1, 0, SESSION, SCHEMA_HASH))
+        host.send(Hello(1, 1, SESSION, SCHEMA_HASH))
         states = [f.msg for f in host.frames(1.5) if isinstance(f.msg, State)]
     assert len(states) > 100
     # STATE.t_us is the device clock, which starts when the firmware starts its timer,

@@ -2,11 +2,16 @@
  * the portable core.  Pin map: ../PINMAP.md.
  *
  * Timer2 CTC at 5 kHz is the time base (device microseconds) and the software-PWM tick:
- * its ISR writes the 32 coil pins.  The A/D scans channels 0..15 continuously, one
- * interrupt per conversion.  UART0 is interrupt-driven through two 256-byte rings.  The
- * main loop feeds received bytes to the core, polls its watchdog every tick, debounces
- * the inputs every millisecond, takes the samples the core asks for, rebuilds the PWM
- * plan when the outputs change, and sleeps (idle) until the next interrupt.
+ * its ISR writes the 32 coil pins.  The A/D scans channels 0..15, one interrupt per
+ * conversion, timed to end just before each sample.  UART0 is interrupt-driven: the
+ * receive interrupt decodes each byte as it arrives (COBS and CRC-32C, fp_decoder_step)
+ * into one of four frame slots, so that at a frame's delimiter only the checks remain;
+ * the transmit side is a 512-byte ring that never blocks (a frame that does not fit is
+ * not queued, and a STATE is not even built without room: the core counts it).  The
+ * main loop handles each decoded frame at once (and re-plans the PWM right after a CMD
+ * changed the outputs), polls the watchdog every tick, debounces the inputs every
+ * millisecond, takes the samples the core asks for, and sleeps (idle) until the next
+ * interrupt.
  *
  * GPIOR0 marks code sections for the simavr harness's cycle counter (1 = STATE sample and
  * encode, 2 = a received frame decoded and handled); writing it costs one cycle and does
@@ -27,10 +32,11 @@
 #define FP_BAUD 1000000UL /* build with FP_BAUD=115200 for the slow link */
 #endif
 #define UBRR_VALUE ((F_CPU + 4UL * FP_BAUD) / (8UL * FP_BAUD) - 1UL) /* U2X: 1 at 1 Mbaud */
+#define LINE_BITS_PER_S (F_CPU / (8UL * (UBRR_VALUE + 1UL))) /* the real rate: 57142 at 57600 */
 #define TICK_US 200u
 #define TICKS_PER_MS (1000u / TICK_US)
 #ifndef FP_MAX_RATE_HZ
-#define FP_MAX_RATE_HZ 500u /* CAPS max_rate_hz: a 16-channel scan takes 1.66 ms */
+#define FP_MAX_RATE_HZ 500u /* the scan's limit: a 16-channel scan takes 1.66 ms */
 #endif
 #define MAX_RATE_HZ FP_MAX_RATE_HZ
 #define BOOT_COUNT_ADDR ((uint32_t *)0)
@@ -46,49 +52,87 @@ void fp_early_init(void) {
 }
 
 /* ------------------------------------------------------------------ UART0 */
-static volatile uint8_t rx_buf[256], tx_buf[256];
-static volatile uint8_t rx_head, rx_tail, tx_head, tx_tail;
-static volatile uint8_t rx_lost;
+#define TX_SIZE 512u /* transmit ring (a power of two) */
+static volatile uint8_t rx_buf[256];
+static volatile uint8_t rx_head, rx_tail, rx_lost;
+static volatile uint8_t tx_buf[TX_SIZE];
+static volatile uint16_t tx_head, tx_tail;
 static volatile uint8_t wake; /* set by the interrupts the main loop must act on */
 
-ISR(USART0_RX_vect) {
-    uint8_t status = UCSR0A;
-    uint8_t b = UDR0;
-    uint8_t h = (uint8_t)(rx_head + 1u);
-    if (status & _BV(DOR0)) {
-        rx_lost++;
-    }
-    if (h == rx_tail) {
-        rx_lost++;
-    } else {
-        rx_buf[rx_head] = b;
-        rx_head = h;
-    }
-    if (b == 0 || (uint8_t)(h - rx_tail) >= 128u) {
-        wake = 1; /* a frame is complete (or the ring half full): wake the main loop */
-    }
+/* Store each received byte, hand-written (5 registers saved: ~35 cycles of the 160 a
+ * byte takes at 1 Mbaud).  The main loop decodes it at once: its sleep loop never sleeps
+ * with a byte waiting (see rx_decode). */
+ISR(USART0_RX_vect, ISR_NAKED) {
+    __asm__ __volatile__(
+        "push r24\n\t"
+        "in r24, __SREG__\n\t"
+        "push r24\n\t"
+        "push r25\n\t"
+        "push r30\n\t"
+        "push r31\n\t"
+        "lds r25, %[ucsra]\n\t"
+        "lds r24, %[udr]\n\t"
+        "sbrs r25, %[dor]\n\t"
+        "rjmp 1f\n\t"
+        "lds r25, %[lost]\n\t" /* the UART itself lost a byte */
+        "inc r25\n\t"
+        "sts %[lost], r25\n"
+        "1:\n\t"
+        "lds r30, %[head]\n\t"
+        "mov r25, r30\n\t"
+        "inc r25\n\t"
+        "lds r31, %[tail]\n\t"
+        "cp r25, r31\n\t"
+        "breq 2f\n\t"
+        "ldi r31, 0\n\t"
+        "subi r30, lo8(-(%[buf]))\n\t"
+        "sbci r31, hi8(-(%[buf]))\n\t"
+        "st Z, r24\n\t"
+        "sts %[head], r25\n\t"
+        "rjmp 3f\n"
+        "2:\n\t"
+        "lds r25, %[lost]\n\t" /* ring full */
+        "inc r25\n\t"
+        "sts %[lost], r25\n"
+        "3:\n\t"
+        "pop r31\n\t"
+        "pop r30\n\t"
+        "pop r25\n\t"
+        "pop r24\n\t"
+        "out __SREG__, r24\n\t"
+        "pop r24\n\t"
+        "reti\n\t"
+        :
+        : [ucsra] "n"(_SFR_MEM_ADDR(UCSR0A)), [udr] "n"(_SFR_MEM_ADDR(UDR0)),
+          [dor] "n"(DOR0), [lost] "i"(&rx_lost), [head] "i"(&rx_head), [tail] "i"(&rx_tail),
+          [buf] "i"(rx_buf));
 }
 
 /* One byte per UDRE interrupt (every 10 us at 1 Mbaud while sending), hand-written: it
- * saves 3 registers where the compiler's version saves 8 (95 of these per STATE). */
+ * saves 4 registers where the compiler's version saves 8 (45 of these per STATE). */
 ISR(USART0_UDRE_vect, ISR_NAKED) {
     __asm__ __volatile__(
         "push r24\n\t"
         "in r24, __SREG__\n\t"
         "push r24\n\t"
+        "push r25\n\t"
         "push r30\n\t"
         "push r31\n\t"
         "lds r30, %[tail]\n\t"
+        "lds r31, %[tail]+1\n\t"
         "lds r24, %[head]\n\t"
+        "lds r25, %[head]+1\n\t"
         "cp r30, r24\n\t"
+        "cpc r31, r25\n\t"
         "breq 1f\n\t"
-        "ldi r31, 0\n\t"
+        "movw r24, r30\n\t"
         "subi r30, lo8(-(%[buf]))\n\t"
         "sbci r31, hi8(-(%[buf]))\n\t"
-        "ld r24, Z\n\t"
-        "sts %[udr], r24\n\t"
-        "lds r24, %[tail]\n\t"
-        "inc r24\n\t"
+        "ld r30, Z\n\t"
+        "sts %[udr], r30\n\t"
+        "adiw r24, 1\n\t"
+        "andi r25, %[hmask]\n\t"
+        "sts %[tail]+1, r25\n\t"
         "sts %[tail], r24\n\t"
         "rjmp 2f\n"
         "1:\n\t"
@@ -98,6 +142,7 @@ ISR(USART0_UDRE_vect, ISR_NAKED) {
         "2:\n\t"
         "pop r31\n\t"
         "pop r30\n\t"
+        "pop r25\n\t"
         "pop r24\n\t"
         "out __SREG__, r24\n\t"
         "pop r24\n\t"
@@ -105,26 +150,33 @@ ISR(USART0_UDRE_vect, ISR_NAKED) {
         :
         : [tail] "i"(&tx_tail), [head] "i"(&tx_head), [buf] "i"(tx_buf),
           [udr] "n"(_SFR_MEM_ADDR(UDR0)), [ucsrb] "n"(_SFR_MEM_ADDR(UCSR0B)),
-          [mask] "n"(0xFF & ~(1 << UDRIE0)));
+          [mask] "n"(0xFF & ~(1 << UDRIE0)), [hmask] "n"((TX_SIZE - 1u) >> 8));
 }
 
-static void uart_send(void *ctx, const uint8_t *frame, uint8_t len) {
+/* Free bytes in the transmit ring. */
+static uint16_t uart_room(void *ctx) {
     (void)ctx;
-    uint8_t h = tx_head;
+    uint16_t t;
+    ATOMIC_BLOCK(ATOMIC_RESTORESTATE) { t = tx_tail; }
+    return (uint16_t)((t - tx_head - 1u) & (TX_SIZE - 1u));
+}
+
+/* Queue a whole frame, or nothing if it does not fit: never wait (the core counts it). */
+static uint8_t uart_send(void *ctx, const uint8_t *frame, uint8_t len) {
+    if (len > uart_room(ctx)) {
+        return 0;
+    }
+    uint16_t h = tx_head;
     uint8_t *buf = (uint8_t *)tx_buf; /* only the UDRE interrupt reads it, behind tx_head */
-    while (len) {
-        uint8_t room = (uint8_t)(tx_tail - h - 1u); /* free slots of the 256-byte ring */
-        if (!room) {
-            continue; /* ring full: the UDRE interrupt drains it */
-        }
-        uint8_t n = len < room ? len : room;
-        len = (uint8_t)(len - n);
-        while (n--) {
-            buf[h++] = *frame++;
-        }
+    while (len--) {
+        buf[h] = *frame++;
+        h = (uint16_t)((h + 1u) & (TX_SIZE - 1u));
+    }
+    ATOMIC_BLOCK(ATOMIC_RESTORESTATE) {
         tx_head = h;
         UCSR0B |= _BV(UDRIE0);
     }
+    return 1;
 }
 
 static void uart_init(void) {
@@ -308,6 +360,42 @@ static uint16_t read_di(void) {
 /* ------------------------------------------------------------------ main */
 static fp_device_t dev;
 static fp_debounce_t debounce;
+static fp_decoder_t rxd;
+static uint16_t seen_gen, seen_period;
+static uint8_t frames_handled; /* since the main loop last looked */
+
+/* Decode the bytes received so far (COBS and CRC advance byte by byte), and handle a
+ * frame the moment its delimiter arrives: a CMD's outputs go to the pins from here.
+ * Returns 1 if a frame was handled (t0: the device time it was handled at). */
+static uint8_t rx_decode(uint64_t *t0, uint8_t *have_t0) {
+    uint8_t handled = 0;
+    while (rx_tail != rx_head) {
+        uint8_t b = rx_buf[rx_tail];
+        rx_tail = (uint8_t)(rx_tail + 1u);
+        fp_status_t st = fp_decoder_step(&rxd, b);
+        if (st == FP_ST_PENDING) {
+            continue;
+        }
+        if (st == FP_ST_OVERSIZE) { /* reported mid-frame; the rest is skipped */
+            dev.counters.framing_errors++;
+            continue;
+        }
+        if (!*have_t0) {
+            *t0 = now_us();
+            *have_t0 = 1;
+        }
+        GPIOR0 = 2;
+        fp_device_rx_frame(&dev, st, rxd.body, rxd.len, *t0);
+        if (dev.outputs_gen != seen_gen || dev.config.pwm_period_ms != seen_period) {
+            seen_gen = dev.outputs_gen; /* a CMD changed the outputs: to the pins now */
+            seen_period = dev.config.pwm_period_ms;
+            pwm_load(&dev.outputs, seen_period);
+        }
+        GPIOR0 = 0;
+        handled = frames_handled = 1;
+    }
+    return handled;
+}
 
 static uint32_t boot_count_increment(void) {
     uint32_t n = eeprom_read_dword(BOOT_COUNT_ADDR);
@@ -323,8 +411,9 @@ int main(void) {
     uint8_t cause = mcusr_at_boot & 0x1Fu;
     pins_init();
     uint32_t boots = boot_count_increment();
-    fp_hal_t hal = {uart_send, 0};
-    fp_device_init(&dev, &hal, boots, cause, MAX_RATE_HZ);
+    fp_hal_t hal = {uart_send, uart_room, 0};
+    fp_device_init(&dev, &hal, boots, cause, MAX_RATE_HZ, LINE_BITS_PER_S);
+    fp_decoder_init(&rxd);
     fp_pwm_plan(&plans[0], &dev.outputs, (uint16_t)(dev.config.pwm_period_ms * TICKS_PER_MS));
     uint16_t to_next;
     coils_write(fp_pwm_seek(&pwm, &plans[0], 0, &to_next));
@@ -341,8 +430,8 @@ int main(void) {
     set_sleep_mode(SLEEP_MODE_IDLE);
     sei();
 
-    uint16_t seen_gen = dev.outputs_gen;
-    uint16_t seen_period = dev.config.pwm_period_ms;
+    seen_gen = dev.outputs_gen;
+    seen_period = dev.config.pwm_period_ms;
     uint32_t last_tick = 0, last_ms_tick = 0;
     uint16_t di = debounce.state;
     uint32_t worst = 0;
@@ -357,20 +446,9 @@ int main(void) {
         uint8_t worked = 0, frame_done = 0;
         uint64_t t0 = 0;
         uint32_t t;
-        while (rx_tail != rx_head) {
-            uint8_t b = rx_buf[rx_tail];
-            rx_tail = (uint8_t)(rx_tail + 1u);
-            if (!fp_device_rx_fast(&dev, b)) { /* a delimiter: decode and handle */
-                if (!worked) {
-                    t0 = now_us();
-                    worked = 1;
-                }
-                GPIOR0 = 2;
-                fp_device_rx_byte(&dev, b, t0);
-                GPIOR0 = 0;
-                frame_done = 1;
-            }
-        }
+        rx_decode(&t0, &worked);
+        frame_done = frames_handled; /* here, or in the sleep loop below */
+        frames_handled = 0;
         if (frame_done && dev.next_sample_us != seen_next_sample) { /* a HELLO */
             seen_next_sample = dev.next_sample_us;
             ATOMIC_BLOCK(ATOMIC_RESTORESTATE) { t = ticks; }
@@ -457,13 +535,24 @@ int main(void) {
                 }
             }
         }
-        /* sleep until a byte or a tick; the other interrupts (A/D, UART transmit) go
-         * straight back to sleep.  `sei; sleep` is atomic: no wake-up is missed. */
+        /* sleep until a tick with work or a whole frame; a byte is decoded as it arrives
+         * (and a frame handled at its delimiter) without leaving this loop; the other
+         * interrupts (A/D, UART transmit) go straight back to sleep.  `sei; sleep` is
+         * atomic: no byte and no wake-up is missed. */
         for (;;) {
             cli();
             if (wake) {
                 sei();
                 break;
+            }
+            if (rx_tail != rx_head) {
+                sei();
+                uint64_t t;
+                uint8_t have_t = 0;
+                if (rx_decode(&t, &have_t)) {
+                    break; /* a frame was handled: its replies and bookkeeping next */
+                }
+                continue;
             }
             sei();
             sleep_cpu();

@@ -1,4 +1,6 @@
-/* test_codec.c - the C codec against the golden vectors, plus fault injection / fuzz. */
+/* test_codec.c - the C codec against the golden vectors (protocol 1.0 and 1.1), plus fault
+ * injection and fuzz of the incremental decoder (differential: against the all-at-once
+ * block decoder). */
 #include "../fp_codec.h"
 #include "testlib.h"
 
@@ -10,7 +12,9 @@ static int type_by_name(const char *name) {
                  {"DISARM", FP_DISARM}, {"ESTOP", FP_ESTOP},   {"CMD", FP_CMD},
                  {"PING", FP_PING},     {"GET_COUNTERS", FP_GET_COUNTERS},
                  {"CAPS", FP_CAPS},     {"ACK", FP_ACK},       {"STATE", FP_STATE},
-                 {"COUNTERS", FP_COUNTERS}, {"PONG", FP_PONG}, {"ERROR", FP_ERROR}};
+                 {"COUNTERS", FP_COUNTERS}, {"PONG", FP_PONG}, {"ERROR", FP_ERROR},
+                 {"GET_STATE", FP_GET_STATE}, {"STATE_COMPACT", FP_STATE_COMPACT},
+                 {"COUNTERS_EXT", FP_COUNTERS_EXT}};
     for (size_t i = 0; i < sizeof names / sizeof names[0]; i++) {
         if (strcmp(names[i].name, name) == 0) {
             return names[i].type;
@@ -63,7 +67,24 @@ static int flat_to_msg(int type, const uint64_t *v, int n, fp_msg_t *m) {
     case FP_DISARM:
     case FP_ESTOP:
     case FP_GET_COUNTERS:
+    case FP_GET_STATE:
         break;
+    case FP_STATE_COMPACT: {
+        fp_compact_t *c = &m->compact;
+        c->t_us24 = (uint32_t)NEXT();
+        c->seq8 = (uint8_t)NEXT();
+        for (int i = 0; i < 16; i++) {
+            c->adc[i] = (uint16_t)NEXT();
+        }
+        c->di = (uint16_t)NEXT();
+        c->state = (uint8_t)NEXT();
+        c->flags = (uint8_t)NEXT();
+        c->safe_out = (uint8_t)NEXT();
+        c->cmd_seq = (uint16_t)NEXT();
+        c->cmd_age_us = (uint16_t)NEXT();
+        c->digest = (uint16_t)NEXT();
+        break;
+    }
     case FP_CMD:
         m->cmd.answers = (uint32_t)NEXT();
         for (int i = 0; i < 16; i++) {
@@ -101,13 +122,15 @@ static int flat_to_msg(int type, const uint64_t *v, int n, fp_msg_t *m) {
         m->ack.ref_seq = (uint16_t)NEXT();
         m->ack.status = (uint8_t)NEXT();
         break;
-    case FP_COUNTERS: {
-        uint32_t *c[10] = {&m->counters.frames_rx,     &m->counters.frames_tx,
+    case FP_COUNTERS:
+    case FP_COUNTERS_EXT: {
+        uint32_t *c[11] = {&m->counters.frames_rx,     &m->counters.frames_tx,
                            &m->counters.crc_errors,    &m->counters.framing_errors,
                            &m->counters.seq_gaps,      &m->counters.late_cmds,
                            &m->counters.wdt_trips,     &m->counters.rx_overflows,
-                           &m->counters.rejected_cmds, &m->counters.worst_loop_us};
-        for (int i = 0; i < 10; i++) {
+                           &m->counters.rejected_cmds, &m->counters.worst_loop_us,
+                           &m->counters.tx_dropped};
+        for (int i = 0; i < (type == FP_COUNTERS ? 10 : 11); i++) {
             *c[i] = (uint32_t)NEXT();
         }
         break;
@@ -179,8 +202,8 @@ static void test_cobs_vectors(void) {
     CHECK(count >= 5, "only %d cobs vectors", count);
 }
 
-static void test_schema_hash_matches_the_schema_text(void) {
-    FILE *f = tl_open_vectors("schema.json");
+static void check_schema(const char *file, uint32_t want) {
+    FILE *f = tl_open_vectors(file);
     tl_line_t l;
     char text[4096] = "";
     uint64_t hash = 0;
@@ -195,13 +218,18 @@ static void test_schema_hash_matches_the_schema_text(void) {
         }
     }
     fclose(f);
-    CHECK(hash == FP_SCHEMA_HASH, "schema hash 0x%08llX", (unsigned long long)hash);
-    CHECK(fp_crc32c((const uint8_t *)text, strlen(text), 0) == FP_SCHEMA_HASH,
-          "crc of schema text");
+    CHECK(hash == want, "%s: schema hash 0x%08llX", file, (unsigned long long)hash);
+    CHECK(fp_crc32c((const uint8_t *)text, strlen(text), 0) == want, "%s: crc of text", file);
 }
 
-static void test_every_message_vector_encodes_and_decodes_bit_exactly(void) {
-    FILE *f = tl_open_vectors("messages.json");
+static void test_schema_hashes_match_the_schema_texts(void) {
+    check_schema("schema.json", FP_SCHEMA_HASH_1_0);
+    check_schema("schema_1_1.json", FP_SCHEMA_HASH_1_1);
+    CHECK(FP_SCHEMA_HASH == FP_SCHEMA_HASH_1_1, "the newest schema is 1.1");
+}
+
+static int check_message_vectors(const char *file) {
+    FILE *f = tl_open_vectors(file);
     tl_line_t l;
     int count = 0;
     while (tl_next_object(f, &l)) {
@@ -257,7 +285,13 @@ static void test_every_message_vector_encodes_and_decodes_bit_exactly(void) {
         count++;
     }
     fclose(f);
-    CHECK(count >= 20, "only %d message vectors", count);
+    return count;
+}
+
+static void test_every_message_vector_encodes_and_decodes_bit_exactly(void) {
+    int n10 = check_message_vectors("messages.json");
+    int n11 = check_message_vectors("messages_1_1.json");
+    CHECK(n10 >= 20 && n11 >= 8, "only %d + %d message vectors", n10, n11);
 }
 
 static fp_status_t expected_status(const char *reason, int *alt) {
@@ -307,8 +341,8 @@ static unsigned feed_then_good(fp_decoder_t *d, const uint8_t *data, size_t n, i
     return seen;
 }
 
-static void test_corrupt_vectors_are_dropped_with_the_right_reason(void) {
-    FILE *f = tl_open_vectors("corrupt.json");
+static int check_corrupt_vectors(const char *file) {
+    FILE *f = tl_open_vectors(file);
     tl_line_t l;
     int count = 0;
     make_good_frame();
@@ -337,13 +371,19 @@ static void test_corrupt_vectors_are_dropped_with_the_right_reason(void) {
         count++;
     }
     fclose(f);
-    CHECK(count >= 10, "only %d corrupt vectors", count);
+    return count;
+}
+
+static void test_corrupt_vectors_are_dropped_with_the_right_reason(void) {
+    int n10 = check_corrupt_vectors("corrupt.json");
+    int n11 = check_corrupt_vectors("corrupt_1_1.json");
+    CHECK(n10 >= 10 && n11 >= 4, "only %d + %d corrupt vectors", n10, n11);
 }
 
 /* Every message vector, truncated at every offset and with every bit flipped: dropped,
  * and the next good frame decodes. */
-static void test_every_truncation_and_bit_flip_is_dropped_and_resynchronised(void) {
-    FILE *f = tl_open_vectors("messages.json");
+static long truncations_and_flips(const char *file) {
+    FILE *f = tl_open_vectors(file);
     tl_line_t l;
     long cases = 0;
     make_good_frame();
@@ -377,7 +417,12 @@ static void test_every_truncation_and_bit_flip_is_dropped_and_resynchronised(voi
         }
     }
     fclose(f);
-    CHECK(cases > 5000, "only %ld fault cases", cases);
+    return cases;
+}
+
+static void test_every_truncation_and_bit_flip_is_dropped_and_resynchronised(void) {
+    long cases = truncations_and_flips("messages.json") + truncations_and_flips("messages_1_1.json");
+    CHECK(cases > 8000, "only %ld fault cases", cases);
 }
 
 static uint32_t rng_state = 0x12345678u;
@@ -410,14 +455,132 @@ static void test_random_bytes_never_crash_and_the_stream_resynchronises(void) {
     }
 }
 
+/* Differential fuzz: on random streams the incremental decoder gives, frame for frame,
+ * what the all-at-once block decoder gives on the same blocks (status and fields). */
+static void test_the_incremental_decoder_agrees_with_the_block_decoder(void) {
+    make_good_frame();
+    uint8_t stream[600];
+    long frames = 0, good = 0;
+    for (int round = 0; round < 4000; round++) {
+        size_t n = 0;
+        while (n + FP_MAX_ENCODED + 8 < sizeof stream) { /* good frames, mutated */
+            fp_msg_t m;
+            memset(&m, 0, sizeof m);
+            uint8_t type = (xorshift() & 1) ? FP_STATE_COMPACT : FP_CMD;
+            if (type == FP_CMD) {
+                m.cmd.answers = xorshift();
+                for (int i = 0; i < 16; i++) {
+                    m.cmd.valves.mode[i] = (uint8_t)(xorshift() % 3u);
+                    m.cmd.valves.duty[i] = (uint8_t)(xorshift() % 101u);
+                }
+            } else {
+                for (int i = 0; i < 16; i++) {
+                    m.compact.adc[i] = (uint16_t)(xorshift() & 1023u);
+                }
+                m.compact.t_us24 = xorshift() & 0xFFFFFFu;
+                m.compact.digest = (uint16_t)xorshift();
+            }
+            uint8_t len = fp_encode(type, (uint16_t)xorshift(), (uint16_t)xorshift(), &m,
+                                    stream + n);
+            switch (xorshift() % 6u) {
+            case 0: /* a flipped bit */
+                stream[n + xorshift() % (len - 1u)] ^= (uint8_t)(1u << (xorshift() & 7u));
+                break;
+            case 1: /* truncated */
+                len = (uint8_t)(1u + xorshift() % (len - 1u));
+                stream[n + len - 1u] = 0;
+                break;
+            case 2: /* random bytes instead */
+                for (uint8_t i = 0; i + 1u < len; i++) {
+                    stream[n + i] = (uint8_t)xorshift();
+                }
+                break;
+            default:
+                break;
+            }
+            n += len;
+        }
+        stream[n++] = 0;
+        fp_decoder_t d;
+        fp_decoder_init(&d);
+        size_t start = 0;
+        for (size_t i = 0; i < n; i++) {
+            fp_frame_t a, b;
+            fp_status_t sa = fp_decoder_push(&d, stream[i], &a);
+            if (stream[i] != 0) {
+                CHECK(sa == FP_ST_PENDING || sa == FP_ST_OVERSIZE, "round %d: %d mid-frame",
+                      round, sa);
+                continue;
+            }
+            size_t blen = i - start;
+            start = i + 1;
+            if (blen == 0) {
+                CHECK(sa == FP_ST_PENDING, "round %d: idle delimiter gave %d", round, sa);
+                continue;
+            }
+            fp_status_t sb = fp_decode_block(stream + i - blen, blen, &b);
+            frames++;
+            if (sb == FP_ST_OVERSIZE) {
+                CHECK(sa == FP_ST_PENDING, "round %d: oversize then %d", round, sa);
+                continue;
+            }
+            int same = sa == sb || (sa == FP_ST_SHORT && sb == FP_ST_COBS) ||
+                       (sa == FP_ST_COBS && sb == FP_ST_SHORT);
+            CHECK(same, "round %d: incremental %d, block %d", round, sa, sb);
+            if (sa == FP_ST_OK && sb == FP_ST_OK) {
+                uint8_t pa[FP_MAX_PAYLOAD], pb[FP_MAX_PAYLOAD];
+                int na = fp_payload_pack(a.type, &a.msg, pa);
+                int nb = fp_payload_pack(b.type, &b.msg, pb);
+                CHECK(a.type == b.type && a.session == b.session && a.seq == b.seq &&
+                          na == nb && memcmp(pa, pb, (size_t)na) == 0,
+                      "round %d: frames differ", round);
+                good++;
+            }
+        }
+    }
+    CHECK(frames > 20000 && good > 5000, "only %ld frames, %ld good", frames, good);
+}
+
+static void test_a_compact_state_packs_ten_bit_channels_and_the_flag_word(void) {
+    fp_msg_t m;
+    memset(&m, 0, sizeof m);
+    m.compact.adc[0] = 1;
+    m.compact.adc[1] = 0x3FF;
+    m.compact.adc[15] = 0x201;
+    m.compact.di = 0xABC;
+    m.compact.state = FP_STALE;
+    m.compact.flags = 0x3F;
+    m.compact.safe_out = 1;
+    uint8_t p[FP_MAX_PAYLOAD];
+    CHECK(fp_payload_pack(FP_STATE_COMPACT, &m, p) == 33, "33 bytes");
+    CHECK(p[4] == 1 && p[5] == 0xFC && p[6] == 0x0F, "channels 0 and 1: %02x %02x %02x", p[4],
+          p[5], p[6]);
+    CHECK(p[22] == 0x40 && p[23] == 0x80, "channel 15: %02x %02x", p[22], p[23]);
+    CHECK(p[24] == 0xBC && p[25] == (0x0A | 0x30 | 0xC0) && p[26] == (0x0F | 0x10),
+          "word %02x %02x %02x", p[24], p[25], p[26]);
+    fp_msg_t back;
+    memset(&back, 0, sizeof back);
+    CHECK(fp_payload_unpack(FP_STATE_COMPACT, p, 33, &back) == FP_ST_OK &&
+              memcmp(&back.compact, &m.compact, sizeof m.compact) == 0,
+          "round trip");
+    p[26] |= 0x20;
+    CHECK(fp_payload_unpack(FP_STATE_COMPACT, p, 33, &back) == FP_ST_PAYLOAD, "reserved bit");
+    fp_valves_t v;
+    memset(&v, 0, sizeof v);
+    uint8_t block[20] = {0};
+    CHECK(fp_valve_digest(&v) == (uint16_t)fp_crc32c(block, 20, 0), "digest of LOCKED");
+}
+
 int main(void) {
     RUN(test_crc_vectors);
     RUN(test_cobs_vectors);
-    RUN(test_schema_hash_matches_the_schema_text);
+    RUN(test_schema_hashes_match_the_schema_texts);
     RUN(test_every_message_vector_encodes_and_decodes_bit_exactly);
     RUN(test_corrupt_vectors_are_dropped_with_the_right_reason);
     RUN(test_every_truncation_and_bit_flip_is_dropped_and_resynchronised);
     RUN(test_random_bytes_never_crash_and_the_stream_resynchronises);
+    RUN(test_the_incremental_decoder_agrees_with_the_block_decoder);
+    RUN(test_a_compact_state_packs_ten_bit_channels_and_the_flag_word);
     printf("codec: %d passed, %d failed\n", tl_passed, tl_failed);
     return tl_failed ? 1 : 0;
 }

@@ -1,5 +1,5 @@
-/* test_device.c - the portable core: state machine, watchdog, sampling, counters, PWM,
- * debouncing (spec.md sections 5-6), host-native. */
+/* test_device.c - the portable core: state machine, watchdog, sampling (full and compact),
+ * link budget, counters, PWM, debouncing (spec.md sections 5-6), host-native. */
 #include "../fp_debounce.h"
 #include "../fp_device.h"
 #include "../fp_pwm.h"
@@ -13,8 +13,18 @@ typedef struct {
     fp_decoder_t dec;
 } host_t;
 
-static void host_send(void *ctx, const uint8_t *frame, uint8_t len) {
+static uint16_t tx_room = 0xFFFF; /* what the fake transmit buffer says is free */
+
+static uint16_t host_room(void *ctx) {
+    (void)ctx;
+    return tx_room;
+}
+
+static uint8_t host_send(void *ctx, const uint8_t *frame, uint8_t len) {
     host_t *h = ctx;
+    if (len > tx_room) {
+        return 0;
+    }
     for (uint8_t i = 0; i < len; i++) {
         fp_frame_t f;
         fp_status_t s = fp_decoder_push(&h->dec, frame[i], &f);
@@ -23,6 +33,7 @@ static void host_send(void *ctx, const uint8_t *frame, uint8_t len) {
         }
         CHECK(s == FP_ST_OK || s == FP_ST_PENDING, "device sent a bad frame (%d)", s);
     }
+    return 1;
 }
 
 static host_t host;
@@ -34,8 +45,9 @@ static const uint16_t adc_in[16] = {1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 1
 static void boot(void) {
     memset(&host, 0, sizeof host);
     fp_decoder_init(&host.dec);
-    fp_hal_t hal = {host_send, &host};
-    fp_device_init(&dev, &hal, 7, 0x02, 500);
+    fp_hal_t hal = {host_send, host_room, &host};
+    tx_room = 0xFFFF;
+    fp_device_init(&dev, &hal, 7, 0x02, 500, 0);
     now = 1000;
     host_seq = 0;
 }
@@ -52,13 +64,17 @@ static void send_empty(uint8_t type, uint16_t session) {
     send_msg(type, session, &m);
 }
 
-static void send_hello(uint8_t major, uint16_t session, uint32_t schema) {
+static void send_hello_v(uint8_t major, uint8_t minor, uint16_t session, uint32_t schema) {
     fp_msg_t m;
     m.hello.proto_major = major;
-    m.hello.proto_minor = 0;
+    m.hello.proto_minor = minor;
     m.hello.session = session;
     m.hello.schema_hash = schema;
     send_msg(FP_HELLO, session, &m);
+}
+
+static void send_hello(uint8_t major, uint16_t session, uint32_t schema) {
+    send_hello_v(major, 0, session, schema);
 }
 
 static void send_cmd(uint16_t session, uint8_t mode, uint8_t duty) {
@@ -100,8 +116,13 @@ static int count_of(uint8_t type) {
     return c;
 }
 
+/* A protocol 1.0 session (every sample a full STATE, which the checks below read). */
 static void open_session(uint16_t s) {
-    send_hello(1, s, FP_SCHEMA_HASH);
+    send_hello(1, s, FP_SCHEMA_HASH_1_0);
+}
+
+static void open_session_1_1(uint16_t s) {
+    send_hello_v(1, 1, s, FP_SCHEMA_HASH_1_1);
 }
 
 static void arm(uint16_t s) {
@@ -146,7 +167,8 @@ static void test_hello_answers_caps_and_starts_streaming_at_the_default_rate(voi
     CHECK(c != NULL, "no CAPS");
     if (c) {
         CHECK(c->session == 0x1234, "CAPS session 0x%x", c->session);
-        CHECK(c->msg.caps.schema_hash == FP_SCHEMA_HASH && c->msg.caps.boot_count == 7 &&
+        CHECK(c->msg.caps.schema_hash == FP_SCHEMA_HASH_1_0 && c->msg.caps.boot_count == 7 &&
+                  c->msg.caps.proto_minor == 0 &&
                   c->msg.caps.reset_cause == 0x02 && c->msg.caps.max_rate_hz == 500 &&
                   c->msg.caps.n_valves == 16 && c->msg.caps.n_di == 12 &&
                   c->msg.caps.adc_bits == 10 && c->msg.caps.mtu == 128,
@@ -171,7 +193,7 @@ static void test_hello_with_another_major_or_schema_or_session_zero_is_refused(v
     const fp_frame_t *e = last_of(FP_ERROR);
     CHECK(e && e->msg.error.code == FP_E_VERSION_MISMATCH && e->session == 0, "major 2");
     if (e) {
-        const char *want = "protocol major 2 not supported; device speaks 1.0";
+        const char *want = "protocol major 2 not supported; device speaks 1.0 and 1.1";
         CHECK(e->msg.error.text_len == strlen(want) &&
                   memcmp(e->msg.error.text, want, strlen(want)) == 0,
               "text %.*s", e->msg.error.text_len, e->msg.error.text);
@@ -183,7 +205,13 @@ static void test_hello_with_another_major_or_schema_or_session_zero_is_refused(v
     send_hello(1, 6, 0xDEADBEEF);
     e = last_of(FP_ERROR);
     CHECK(e && e->msg.error.code == FP_E_SCHEMA_MISMATCH, "schema");
-    send_hello(1, 0, FP_SCHEMA_HASH);
+    send_hello(1, 6, FP_SCHEMA_HASH_1_1); /* minor 0 with the 1.1 hash */
+    e = last_of(FP_ERROR);
+    CHECK(e && e->msg.error.code == FP_E_SCHEMA_MISMATCH, "1.0 with the 1.1 hash");
+    send_hello_v(1, 2, 6, FP_SCHEMA_HASH_1_1);
+    e = last_of(FP_ERROR);
+    CHECK(e && e->msg.error.code == FP_E_VERSION_MISMATCH, "minor 2");
+    send_hello(1, 0, FP_SCHEMA_HASH_1_0);
     e = last_of(FP_ERROR);
     CHECK(e && e->msg.error.code == FP_E_BAD_VALUE, "session 0");
 }
@@ -352,6 +380,201 @@ static void test_disarm_returns_to_configured_with_safe_outputs(void) {
     CHECK(last_of(FP_ACK)->msg.ack.ref_type == FP_DISARM, "acked");
 }
 
+/* Issue 12 item 4: latched SAFE is left only by ARM (or a HELLO); DISARM there is
+ * acknowledged and changes nothing, so the next host still sees the fault. */
+static void test_disarm_in_latched_safe_keeps_the_fault_visible_until_arm(void) {
+    for (int cause = 0; cause < 2; cause++) {
+        boot();
+        arm(1);
+        send_cmd(1, FP_EXTEND, 100);
+        if (cause == 0) {
+            send_empty(FP_ESTOP, 1);
+        } else {
+            run_for_us(100100); /* no CMD for T2: the watchdog trips */
+        }
+        uint8_t flag = cause == 0 ? FP_F_ESTOP : FP_F_WATCHDOG;
+        CHECK(dev.state == FP_SAFE && dev.latched, "cause %d: latched", cause);
+        int acks = count_of(FP_ACK);
+        send_empty(FP_DISARM, 1);
+        const fp_frame_t *a = last_of(FP_ACK);
+        CHECK(count_of(FP_ACK) == acks + 1 && a && a->msg.ack.ref_type == FP_DISARM &&
+                  a->msg.ack.status == 0,
+              "cause %d: DISARM acked OK", cause);
+        run_for_us(10000);
+        const fp_frame_t *s = last_of(FP_STATE);
+        CHECK(s && s->msg.state.state == FP_SAFE &&
+                  (s->msg.state.flags & (FP_F_LATCHED | flag)) == (FP_F_LATCHED | flag),
+              "cause %d: still SAFE, LATCHED and its flag after DISARM (state %d flags 0x%x)",
+              cause, s ? s->msg.state.state : -1, s ? s->msg.state.flags : 0);
+        CHECK(s && s->msg.state.applied.mode[0] == FP_LOCK, "cause %d: outputs safe", cause);
+        send_empty(FP_ARM, 1);
+        run_for_us(5000);
+        s = last_of(FP_STATE);
+        CHECK(s && s->msg.state.state == FP_ARMED &&
+                  !(s->msg.state.flags & (FP_F_LATCHED | FP_F_ESTOP | FP_F_WATCHDOG)),
+              "cause %d: ARM leaves it", cause);
+    }
+    /* DISARM from CONFIGURED and STALE goes to CONFIGURED with safe outputs */
+    boot();
+    arm(1);
+    send_cmd(1, FP_EXTEND, 100);
+    run_for_us(25000);
+    CHECK(dev.state == FP_STALE, "stale");
+    send_empty(FP_DISARM, 1);
+    CHECK(dev.state == FP_CONFIGURED && !dev.latched && dev.outputs.mode[0] == FP_LOCK,
+          "stale -> configured");
+    send_empty(FP_DISARM, 1);
+    CHECK(dev.state == FP_CONFIGURED, "configured stays configured");
+}
+
+/* ------------------------------------------------------------------ protocol 1.1 */
+static int count_since(int from, uint8_t type) {
+    int c = 0;
+    for (int i = from; i < host.n; i++) {
+        c += host.frames[i].type == type;
+    }
+    return c;
+}
+
+static void test_a_1_1_session_streams_compact_samples_and_full_ones_when_due(void) {
+    boot();
+    open_session_1_1(3);
+    const fp_frame_t *c = last_of(FP_CAPS);
+    CHECK(c && c->msg.caps.proto_minor == 1 && c->msg.caps.schema_hash == FP_SCHEMA_HASH_1_1,
+          "CAPS of 1.1");
+    run_for_us(1300000); /* 260 samples at 200 Hz */
+    int n_full = count_of(FP_STATE), n_compact = count_of(FP_STATE_COMPACT);
+    CHECK(n_full == 2 && n_compact >= 257, "%d full (samples 0 and 256), %d compact", n_full,
+          n_compact);
+    CHECK(host.frames[1].type == FP_STATE && host.frames[1].msg.state.sample_seq == 0,
+          "sample 0 is full");
+    const fp_frame_t *k = last_of(FP_STATE_COMPACT);
+    CHECK(k && k->msg.compact.adc[15] == 1023 && k->msg.compact.di == 0x0A5 &&
+              k->msg.compact.safe_out == 1 && k->msg.compact.state == FP_CONFIGURED &&
+              k->msg.compact.digest == fp_valve_digest(&dev.outputs) &&
+              k->msg.compact.t_us24 == ((dev.next_sample_us - dev.period_us) & 0xFFFFFFu),
+          "compact fields in CONFIGURED");
+    /* an accepted CONFIG and a GET_STATE each make the next sample full */
+    fp_msg_t m;
+    fp_config_defaults(&m.config);
+    int from = host.n;
+    send_msg(FP_CONFIG, 3, &m);
+    run_for_us(10000);
+    CHECK(count_since(from, FP_STATE) == 1 && count_since(from, FP_STATE_COMPACT) == 1,
+          "full after CONFIG");
+    from = host.n;
+    send_empty(FP_GET_STATE, 3);
+    run_for_us(10000);
+    CHECK(count_since(from, FP_STATE) == 1 && count_since(from, FP_STATE_COMPACT) == 1,
+          "full after GET_STATE");
+    /* armed: the outputs are a CMD's, confirmed by cmd_seq, its age and the digest */
+    send_empty(FP_ARM, 3);
+    run_for_us(5000);
+    k = last_of(FP_STATE_COMPACT);
+    CHECK(k && k->msg.compact.safe_out == 1 && k->msg.compact.state == FP_ARMED,
+          "armed before any CMD: safe outputs");
+    send_cmd(3, FP_CONTRACT, 40);
+    run_for_us(5000);
+    k = last_of(FP_STATE_COMPACT);
+    uint64_t sampled = dev.next_sample_us - dev.period_us;
+    CHECK(k && k->msg.compact.safe_out == 0 && k->msg.compact.cmd_seq == host_seq - 1 &&
+              k->msg.compact.digest == fp_valve_digest(&dev.outputs) &&
+              k->msg.compact.cmd_age_us == sampled - dev.cmd_t_us &&
+              k->msg.compact.cmd_age_us > 0 && (k->msg.compact.flags & FP_F_CMD_APPLIED),
+          "compact readback of the CMD (age %u)", k ? k->msg.compact.cmd_age_us : 0);
+    run_for_us(100100);
+    k = last_of(FP_STATE_COMPACT);
+    CHECK(k && k->msg.compact.state == FP_SAFE && k->msg.compact.safe_out == 1 &&
+              k->msg.compact.cmd_age_us == FP_CMD_AGE_UNKNOWN,
+          "watchdog: safe outputs, the CMD's age saturated");
+    /* below 16 Hz every sample goes full */
+    send_empty(FP_ARM, 3);
+    send_empty(FP_DISARM, 3);
+    m.config.rate_hz = 10;
+    send_msg(FP_CONFIG, 3, &m);
+    from = host.n;
+    run_for_us(1000000);
+    CHECK(count_since(from, FP_STATE) == 10 && count_since(from, FP_STATE_COMPACT) == 0,
+          "10 Hz: all full");
+}
+
+static void test_counters_ext_answers_in_1_1_and_get_state_is_unknown_in_1_0(void) {
+    boot();
+    open_session_1_1(2);
+    send_empty(FP_GET_COUNTERS, 2);
+    CHECK(last_of(FP_COUNTERS_EXT) && !last_of(FP_COUNTERS), "COUNTERS_EXT in 1.1");
+    open_session(2);
+    send_empty(FP_GET_COUNTERS, 2);
+    CHECK(last_of(FP_COUNTERS), "COUNTERS in 1.0");
+    uint32_t framing = dev.counters.framing_errors;
+    send_empty(FP_GET_STATE, 2);
+    CHECK(dev.counters.framing_errors == framing + 1, "GET_STATE dropped in a 1.0 session");
+}
+
+static void test_the_link_budget_matches_the_golden_rows_and_bounds_config(void) {
+    FILE *f = tl_open_vectors("link_rates.json");
+    tl_line_t l;
+    int rows = 0;
+    while (tl_next_object(f, &l)) {
+        uint64_t bps, minor, scan, want;
+        tl_get_u64(&l, "bits_per_s", &bps);
+        tl_get_u64(&l, "minor", &minor);
+        tl_get_u64(&l, "scan_max_hz", &scan);
+        tl_get_u64(&l, "max_rate_hz", &want);
+        uint16_t got = fp_link_max_rate((uint32_t)bps, (uint8_t)minor, (uint16_t)scan);
+        CHECK(got == want, "%llu bit/s 1.%llu: %u, want %llu", (unsigned long long)bps,
+              (unsigned long long)minor, got, (unsigned long long)want);
+        rows++;
+    }
+    fclose(f);
+    CHECK(rows >= 20, "only %d rows", rows);
+    /* a 57600 baud build (the AVR's 57142 bit/s) */
+    fp_hal_t hal = {host_send, host_room, &host};
+    memset(&host, 0, sizeof host);
+    fp_decoder_init(&host.dec);
+    fp_device_init(&dev, &hal, 1, 1, 500, 57142);
+    open_session(4);
+    CHECK(last_of(FP_CAPS)->msg.caps.max_rate_hz == 57, "1.0 at 57600: 57 Hz");
+    open_session_1_1(4);
+    CHECK(last_of(FP_CAPS)->msg.caps.max_rate_hz == 113, "1.1 at 57600: 113 Hz");
+    fp_msg_t m;
+    fp_config_defaults(&m.config);
+    m.config.rate_hz = 114;
+    send_msg(FP_CONFIG, 4, &m);
+    const fp_frame_t *e = last_of(FP_ERROR);
+    const char *want = "rate_hz 114 outside 1..113 (CAPS max_rate_hz)";
+    CHECK(e && e->msg.error.code == FP_E_BAD_CONFIG && e->msg.error.text_len == strlen(want) &&
+              memcmp(e->msg.error.text, want, strlen(want)) == 0,
+          "BAD_CONFIG names the field and the limit: %.*s", e ? e->msg.error.text_len : 0,
+          e ? e->msg.error.text : "");
+    m.config.rate_hz = 113;
+    send_msg(FP_CONFIG, 4, &m);
+    CHECK(last_of(FP_ACK)->msg.ack.ref_type == FP_CONFIG && dev.config.rate_hz == 113,
+          "113 Hz accepted");
+}
+
+static void test_a_full_transmit_buffer_drops_states_counted_never_a_command(void) {
+    boot();
+    arm(1);
+    send_cmd(1, FP_EXTEND, 100);
+    run_for_us(20000);
+    int states = count_of(FP_STATE);
+    tx_room = FP_STATE_FRAME_BYTES + FP_TX_RESERVE - 1; /* the host stopped reading */
+    send_cmd(1, FP_CONTRACT, 60);
+    CHECK(dev.outputs.mode[0] == FP_CONTRACT && dev.outputs.duty[0] == 60,
+          "a CMD applies at once whatever the transmit buffer");
+    run_for_us(20000);
+    CHECK(count_of(FP_STATE) == states && dev.counters.tx_dropped == 4,
+          "4 samples dropped and counted (%u)", dev.counters.tx_dropped);
+    CHECK(dev.sample_seq == (uint32_t)states + 4u, "sample_seq moved on");
+    send_cmd(1, FP_CONTRACT, 60);
+    tx_room = 0xFFFF;
+    run_for_us(5000);
+    const fp_frame_t *s = last_of(FP_STATE);
+    CHECK(s && s->msg.state.sample_seq == (uint32_t)states + 4u, "streaming again");
+    CHECK(s && s->seq != (uint16_t)(host.frames[host.n - 2].seq + 1), "the host sees a gap");
+}
+
 /* ------------------------------------------------------------------ PWM */
 /* Expand the edge-driven scheduler into per-tick masks, as the tick interrupt does. */
 typedef struct {
@@ -466,6 +689,11 @@ int main(void) {
     RUN(test_corrupt_frames_are_counted_and_never_actuate);
     RUN(test_device_header_seq_counts_every_frame_sent);
     RUN(test_disarm_returns_to_configured_with_safe_outputs);
+    RUN(test_disarm_in_latched_safe_keeps_the_fault_visible_until_arm);
+    RUN(test_a_1_1_session_streams_compact_samples_and_full_ones_when_due);
+    RUN(test_counters_ext_answers_in_1_1_and_get_state_is_unknown_in_1_0);
+    RUN(test_the_link_budget_matches_the_golden_rows_and_bounds_config);
+    RUN(test_a_full_transmit_buffer_drops_states_counted_never_a_command);
     RUN(test_pwm_duty_is_the_on_fraction_and_coils_never_both_on);
     RUN(test_pwm_change_applies_at_once_keeping_the_phase);
     RUN(test_debounce_needs_consecutive_samples);
