@@ -25,8 +25,10 @@ WARN   := -Wall -Wextra -Werror -pedantic
 CORE   := fp_codec.c fp_device.c fp_pwm.c fp_debounce.c
 HEADERS:= fp_codec.h fp_device.h fp_pwm.h fp_debounce.h fp_hal.h
 
-AVR_CFLAGS := -mmcu=$(MCU) -DF_CPU=$(F_CPU) -DFP_BAUD=$(BAUD)UL -DFP_CRC_IN_RAM -Os -std=gnu11 $(WARN) \
-              -ffunction-sections -fdata-sections -fshort-enums $(EXTRA_CFLAGS)
+# -flto: the command path crosses the core, the codec and the PWM scheduler (their
+# small functions are inlined into the receive interrupt's path)
+AVR_CFLAGS := -mmcu=$(MCU) -DF_CPU=$(F_CPU) -DFP_BAUD=$(BAUD)UL -DFP_CRC_IN_RAM -Os -flto -std=gnu11 \
+              $(WARN) -ffunction-sections -fdata-sections -fshort-enums $(EXTRA_CFLAGS)
 AVR_LDFLAGS:= -mmcu=$(MCU) -Wl,--gc-sections -Wl,-Map=$(BUILD)/firmware.map
 
 HOST_CC ?= cc

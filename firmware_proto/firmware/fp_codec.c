@@ -229,21 +229,25 @@ static uint32_t pack_modes(const uint8_t *modes) {
     return get32(b);
 }
 
-/* 0 if every mode is lock/extend/contract. */
-static int unpack_modes(uint32_t w, uint8_t *modes) {
-    uint8_t b[4];
+/* 0 if every mode is lock/extend/contract.  Byte by byte, unrolled (a command's path). */
+static uint8_t unpack_mode_bytes(const uint8_t *b, uint8_t *modes) {
     uint8_t bad = 0;
-    put32(b, w);
     for (uint8_t k = 0; k < 4; k++) {
-        uint8_t v = b[k];
-        for (uint8_t j = 0; j < 4; j++) {
-            uint8_t m = v & 3u;
-            *modes++ = m;
-            bad |= (uint8_t)(m == 3u);
-            v >>= 2;
-        }
+        uint8_t v = *b++;
+        bad |= (uint8_t)(v & (v >> 1) & 0x55u); /* a channel with both bits set: mode 3 */
+        modes[0] = v & 3u;
+        modes[1] = (v >> 2) & 3u;
+        modes[2] = (v >> 4) & 3u;
+        modes[3] = (uint8_t)(v >> 6);
+        modes += 4;
     }
     return bad;
+}
+
+static int unpack_modes(uint32_t w, uint8_t *modes) {
+    uint8_t b[4];
+    put32(b, w);
+    return unpack_mode_bytes(b, modes);
 }
 
 static uint8_t *put_valves(uint8_t *p, const fp_valves_t *v) {
@@ -253,36 +257,62 @@ static uint8_t *put_valves(uint8_t *p, const fp_valves_t *v) {
 }
 
 static int get_valves(const uint8_t *p, fp_valves_t *v) {
-    int bad = unpack_modes(get32(p), v->mode);
+    uint8_t bad = unpack_mode_bytes(p, v->mode);
+    const uint8_t *d = p + 4;
     for (uint8_t i = 0; i < FP_N_VALVES; i++) {
-        v->duty[i] = p[4 + i];
-        bad |= v->duty[i] > 100;
+        uint8_t x = d[i];
+        v->duty[i] = x;
+        bad |= (uint8_t)(x > 100u);
     }
     return bad;
 }
 
 /* STATE_COMPACT: t_us24 u24 | seq8 u8 | adc 16 x 10 bits | word u24 (di 12, state 2,
  * flags 6, safe_out 1, 3 reserved zero bits) | cmd_seq u16 | cmd_age_us u16 | digest u16 */
-static uint8_t *put_compact(uint8_t *p, const fp_compact_t *c) {
-    p[0] = (uint8_t)c->t_us24;
-    p[1] = (uint8_t)(c->t_us24 >> 8);
-    p[2] = (uint8_t)(c->t_us24 >> 16);
-    p[3] = c->seq8;
+static uint8_t *put_compact_fields(uint8_t *p, uint32_t t_us24, uint8_t seq8,
+                                   const uint16_t *adc, uint16_t di, uint8_t state,
+                                   uint8_t flags, uint8_t safe_out, uint16_t cmd_seq,
+                                   uint16_t cmd_age_us, uint16_t digest) {
+    p[0] = (uint8_t)t_us24;
+    p[1] = (uint8_t)(t_us24 >> 8);
+    p[2] = (uint8_t)(t_us24 >> 16);
+    p[3] = seq8;
     p += 4;
     for (uint8_t k = 0; k < FP_N_ADC; k += 4, p += 5) { /* 4 channels in 5 bytes */
-        const uint16_t *a = c->adc + k;
+        const uint16_t *a = adc + k;
         p[0] = (uint8_t)a[0];
         p[1] = (uint8_t)((a[0] >> 8) & 3u) | (uint8_t)(a[1] << 2);
         p[2] = (uint8_t)((a[1] >> 6) & 15u) | (uint8_t)(a[2] << 4);
         p[3] = (uint8_t)((a[2] >> 4) & 63u) | (uint8_t)(a[3] << 6);
         p[4] = (uint8_t)(a[3] >> 2);
     }
-    p[0] = (uint8_t)c->di;
-    p[1] = (uint8_t)(((c->di >> 8) & 15u) | ((c->state & 3u) << 4) | ((c->flags & 3u) << 6));
-    p[2] = (uint8_t)(((c->flags >> 2) & 15u) | ((c->safe_out & 1u) << 4));
-    p = put16(p + 3, c->cmd_seq);
-    p = put16(p, c->cmd_age_us);
-    return put16(p, c->digest);
+    p[0] = (uint8_t)di;
+    p[1] = (uint8_t)(((di >> 8) & 15u) | ((state & 3u) << 4) | ((flags & 3u) << 6));
+    p[2] = (uint8_t)(((flags >> 2) & 15u) | ((safe_out & 1u) << 4));
+    p = put16(p + 3, cmd_seq);
+    p = put16(p, cmd_age_us);
+    return put16(p, digest);
+}
+
+static uint8_t *put_compact(uint8_t *p, const fp_compact_t *c) {
+    return put_compact_fields(p, c->t_us24, c->seq8, c->adc, c->di, c->state, c->flags,
+                              c->safe_out, c->cmd_seq, c->cmd_age_us, c->digest);
+}
+
+uint8_t fp_encode_compact_body(const fp_state_t *s, uint8_t safe_out, uint16_t digest,
+                               uint16_t session, uint16_t seq, uint8_t *body) {
+    uint32_t age = (uint32_t)s->t_us - (uint32_t)s->cmd_t_us; /* (exact below 2^32 us) */
+    if (s->t_us - s->cmd_t_us >= FP_CMD_AGE_UNKNOWN) {
+        age = FP_CMD_AGE_UNKNOWN;
+    }
+    body[0] = FP_FRAME_VERSION;
+    body[1] = FP_STATE_COMPACT;
+    put16(body + 2, session);
+    put16(body + 4, seq);
+    put_compact_fields(body + FP_HEADER_SIZE, (uint32_t)s->t_us & 0xFFFFFFUL,
+                       (uint8_t)s->sample_seq, s->adc, s->di, s->state, s->flags, safe_out,
+                       s->cmd_seq, (uint16_t)age, digest);
+    return FP_HEADER_SIZE + FP_COMPACT_SIZE;
 }
 
 /* 0 if the reserved bits are zero. */
@@ -578,18 +608,23 @@ fp_status_t fp_payload_unpack(uint8_t type, const uint8_t *p, size_t n, fp_msg_t
 }
 
 /* ------------------------------------------------------------------ frames */
-uint8_t fp_encode(uint8_t type, uint16_t session, uint16_t seq, const fp_msg_t *msg,
-                  uint8_t *out) {
-    uint8_t body[FP_MTU];
+uint8_t fp_encode_body(uint8_t type, uint16_t session, uint16_t seq, const fp_msg_t *msg,
+                       uint8_t *body) {
     body[0] = FP_FRAME_VERSION;
     body[1] = type;
     put16(body + 2, session);
     put16(body + 4, seq);
     int n = fp_payload_pack(type, msg, body + FP_HEADER_SIZE);
-    if (n < 0) {
+    return n < 0 ? 0 : (uint8_t)(FP_HEADER_SIZE + (size_t)n);
+}
+
+uint8_t fp_encode(uint8_t type, uint16_t session, uint16_t seq, const fp_msg_t *msg,
+                  uint8_t *out) {
+    uint8_t body[FP_MTU];
+    size_t len = fp_encode_body(type, session, seq, msg, body);
+    if (len == 0) {
         return 0;
     }
-    size_t len = FP_HEADER_SIZE + (size_t)n;
     put32(body + len, fp_crc32c(body, len, 0));
     len += FP_CRC_SIZE;
     size_t e = fp_cobs_encode(body, len, out);

@@ -213,7 +213,7 @@ void fp_crc_init(void);
 /* One table step of the CRC-32C register (no initial or final inversion). */
 #if defined(__AVR__) && defined(FP_CRC_IN_RAM)
 extern uint8_t fp_crc_planes[4][256];
-static inline uint32_t fp_crc_step(uint32_t c, uint8_t b) {
+static inline __attribute__((always_inline)) uint32_t fp_crc_step(uint32_t c, uint8_t b) {
     uint8_t i = (uint8_t)((uint8_t)c ^ b);
     uint32_t t = ((uint32_t)fp_crc_planes[3][i] << 24) | ((uint32_t)fp_crc_planes[2][i] << 16) |
                  ((uint32_t)fp_crc_planes[1][i] << 8) | fp_crc_planes[0][i];
@@ -221,7 +221,7 @@ static inline uint32_t fp_crc_step(uint32_t c, uint8_t b) {
 }
 #else
 extern const uint32_t fp_crc_table[256] FP_ROM;
-static inline uint32_t fp_crc_step(uint32_t c, uint8_t b) {
+static inline __attribute__((always_inline)) uint32_t fp_crc_step(uint32_t c, uint8_t b) {
     return FP_ROM_U32(&fp_crc_table[(uint8_t)(c ^ b)]) ^ (c >> 8);
 }
 #endif
@@ -239,6 +239,11 @@ int fp_payload_size(uint8_t type);
 int fp_payload_pack(uint8_t type, const fp_msg_t *msg, uint8_t *out);
 /* Unpack and range-check a payload: FP_ST_OK, FP_ST_TYPE or FP_ST_PAYLOAD. */
 fp_status_t fp_payload_unpack(uint8_t type, const uint8_t *p, size_t n, fp_msg_t *msg);
+
+/* The body of a frame without its CRC (header and payload) into body (room for FP_MTU);
+ * returns its length, or 0 for an unknown type. */
+uint8_t fp_encode_body(uint8_t type, uint16_t session, uint16_t seq, const fp_msg_t *msg,
+                       uint8_t *body);
 
 /* Encode a whole frame (delimiter included) into out (room for FP_MAX_ENCODED);
  * returns its length, or 0 for an unknown type. */
@@ -259,7 +264,8 @@ void fp_decoder_init(fp_decoder_t *d);
  * (COBS, SHORT, CRC).  A body growing past the MTU is reported once as FP_ST_OVERSIZE and
  * the rest of it, up to the delimiter, discarded.  The body stays valid until the next
  * byte is pushed.  Small and inline: meant for a receive interrupt. */
-static inline fp_status_t fp_decoder_step(fp_decoder_t *d, uint8_t b) {
+static inline __attribute__((always_inline)) fp_status_t fp_decoder_step(fp_decoder_t *d,
+                                                                         uint8_t b) {
     uint8_t st = d->state;
     if (st == FP_DEC_DONE) { /* the previous push ended a frame: start a new one */
         d->len = 0;
@@ -314,6 +320,11 @@ fp_status_t fp_decoder_push(fp_decoder_t *d, uint8_t byte, fp_frame_t *out);
 
 /* STATE_COMPACT's digest: the low 16 bits of the CRC-32C of the packed valve block. */
 uint16_t fp_valve_digest(const fp_valves_t *v);
+/* The body (no CRC) of the STATE_COMPACT frame of a full sample, packed straight from it
+ * (what fp_compact_of + fp_encode_body give, without the copy); returns its length. */
+uint8_t fp_encode_compact_body(const fp_state_t *s, uint8_t safe_out, uint16_t digest,
+                               uint16_t session, uint16_t seq, uint8_t *body);
+
 /* The compact form of a full sample (safe_out: the outputs are the safe outputs). */
 void fp_compact_of(const fp_state_t *s, uint8_t safe_out, uint16_t digest, fp_compact_t *c);
 

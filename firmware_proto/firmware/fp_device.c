@@ -276,9 +276,32 @@ static void on_config(fp_device_t *dev, const fp_frame_t *f) {
     send_ack(dev, FP_CONFIG, f->seq);
 }
 
+/* The one rule for a CMD of the current session (spec.md 5: valid CMD). */
+static uint8_t cmd_valid(const fp_device_t *dev, uint16_t seq) {
+    return (dev->state == FP_ARMED || dev->state == FP_STALE) &&
+           (!dev->have_last_cmd || fp_seq_newer(seq, dev->last_cmd_seq));
+}
+
+const uint8_t *fp_device_cmd_block(const fp_device_t *dev, const uint8_t *body, uint8_t len,
+                                   uint64_t now_us) {
+    if (len != FP_HEADER_SIZE + 24u + FP_CRC_SIZE || body[0] != FP_FRAME_VERSION ||
+        body[1] != FP_CMD) {
+        return 0;
+    }
+    uint16_t session = (uint16_t)(body[2] | ((uint16_t)body[3] << 8));
+    uint16_t seq = (uint16_t)(body[4] | ((uint16_t)body[5] << 8));
+    /* what fp_device_poll(now_us) then cmd_valid would say: ARMED or STALE survive the
+     * watchdog while the last valid CMD is younger than T2 (T1 < T2 only makes STALE) */
+    uint32_t age = (uint32_t)now_us - (uint32_t)dev->last_valid_us;
+    if (dev->session == 0 || session != dev->session || age >= dev->t2_us ||
+        !cmd_valid(dev, seq)) {
+        return 0;
+    }
+    return body + FP_HEADER_SIZE + 4u; /* after `answers` */
+}
+
 static void on_cmd(fp_device_t *dev, const fp_frame_t *f, uint64_t now) {
-    if ((dev->state != FP_ARMED && dev->state != FP_STALE) ||
-        (dev->have_last_cmd && !fp_seq_newer(f->seq, dev->last_cmd_seq))) {
+    if (!cmd_valid(dev, f->seq)) {
         inc(&dev->counters.rejected_cmds);
         return;
     }
@@ -428,7 +451,9 @@ void fp_device_poll(fp_device_t *dev, uint64_t now_us) {
     if (dev->state != FP_ARMED && dev->state != FP_STALE) {
         return;
     }
-    uint64_t age = now_us - dev->last_valid_us;
+    /* 32 bits suffice: ARMED and STALE last at most T2 (10 s) after the last valid CMD
+     * (the 64-bit subtraction is a library call on the AVR) */
+    uint32_t age = (uint32_t)now_us - (uint32_t)dev->last_valid_us;
     if (dev->state == FP_ARMED && age >= dev->t1_us) {
         dev->state = FP_STALE;
     }
@@ -443,10 +468,9 @@ int fp_device_sample_due(const fp_device_t *dev, uint64_t now_us) {
     return dev->session != 0 && now_us >= dev->next_sample_us;
 }
 
-void fp_device_sample(fp_device_t *dev, uint64_t now_us, const uint16_t adc[FP_N_ADC],
-                      uint16_t di) {
-    fp_msg_t m;
-    fp_state_t *s = &m.state;
+uint8_t fp_device_sample_take(fp_device_t *dev, uint64_t now_us, const uint16_t adc[FP_N_ADC],
+                              uint16_t di, fp_sample_t *out) {
+    fp_state_t *s = &out->msg.state;
     uint8_t flags = 0;
     uint8_t armed = dev->state == FP_ARMED || dev->state == FP_STALE;
     if (armed && dev->sampled_once && !dev->cmd_since_sample) {
@@ -480,28 +504,59 @@ void fp_device_sample(fp_device_t *dev, uint64_t now_us, const uint16_t adc[FP_N
     s->applied = dev->outputs;
     s->state = dev->state;
     s->flags = flags;
+    out->safe_out = (uint8_t)!dev->outputs_from_cmd;
+    out->outputs_gen = dev->outputs_gen;
+    out->session = dev->session;
+    out->seq = dev->tx_seq++; /* (a dropped sample leaves a gap the host sees) */
     uint8_t full = dev->minor == 0 || dev->want_full || (uint8_t)s->sample_seq == 0 ||
                    dev->config.rate_hz < FP_COMPACT_MIN_RATE_HZ;
     uint16_t room = dev->hal.room ? dev->hal.room(dev->hal.ctx) : 0xFFFFu;
     if (room < (full ? FP_STATE_FRAME_BYTES : FP_COMPACT_FRAME_BYTES) + FP_TX_RESERVE) {
         inc(&dev->counters.tx_dropped); /* never wait for room: drop this sample */
-        dev->tx_seq++;                  /* (the host sees the gap) */
-    } else if (full) {
-        dev->want_full = 0;
-        send(dev, FP_STATE, &m);
+        out->type = 0;
     } else {
-        if (dev->digest_gen != dev->outputs_gen || !dev->sampled_digest) {
-            dev->digest = fp_valve_digest(&dev->outputs);
-            dev->digest_gen = dev->outputs_gen;
-            dev->sampled_digest = 1;
+        if (full) {
+            dev->want_full = 0;
         }
-        fp_msg_t c;
-        fp_compact_of(s, (uint8_t)!dev->outputs_from_cmd, dev->digest, &c.compact);
-        send(dev, FP_STATE_COMPACT, &c);
+        out->type = full ? FP_STATE : FP_STATE_COMPACT;
+        inc(&dev->counters.frames_tx);
     }
     uint32_t period = dev->period_us;
     dev->next_sample_us += period;
     if (now_us >= dev->next_sample_us + period) {
         dev->next_sample_us = now_us + period; /* overrun: skip, never burst */
     }
+    return out->type;
+}
+
+uint8_t fp_sample_body(const fp_sample_t *smp, uint16_t digest, uint8_t *body) {
+    if (smp->type == FP_STATE) {
+        return fp_encode_body(FP_STATE, smp->session, smp->seq, &smp->msg, body);
+    }
+    return fp_encode_compact_body(&smp->msg.state, smp->safe_out, digest, smp->session,
+                                  smp->seq, body);
+}
+
+void fp_device_sample(fp_device_t *dev, uint64_t now_us, const uint16_t adc[FP_N_ADC],
+                      uint16_t di) {
+    fp_sample_t smp;
+    uint8_t body[FP_MTU];
+    uint8_t out[FP_MAX_ENCODED];
+    if (!fp_device_sample_take(dev, now_us, adc, di, &smp)) {
+        return;
+    }
+    if (smp.type == FP_STATE_COMPACT &&
+        (dev->digest_gen != smp.outputs_gen || !dev->sampled_digest)) {
+        dev->digest = fp_valve_digest(&smp.msg.state.applied);
+        dev->digest_gen = smp.outputs_gen;
+        dev->sampled_digest = 1;
+    }
+    uint8_t n = fp_sample_body(&smp, dev->digest, body);
+    uint32_t crc = fp_crc32c(body, n, 0);
+    for (uint8_t i = 0; i < 4; i++) {
+        body[n++] = (uint8_t)(crc >> (8 * i));
+    }
+    size_t e = fp_cobs_encode(body, n, out);
+    out[e++] = 0;
+    dev->hal.send(dev->hal.ctx, out, (uint8_t)e); /* the room was checked */
 }

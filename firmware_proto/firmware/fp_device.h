@@ -86,15 +86,49 @@ void fp_device_rx(fp_device_t *dev, const uint8_t *data, uint16_t n, uint64_t no
 void fp_device_rx_frame(fp_device_t *dev, fp_status_t status, const uint8_t *body,
                         uint8_t len, uint64_t now_us);
 
+/* Is this frame (a body with a good CRC) a CMD that fp_device_rx_frame will apply at
+ * device time now_us, provided its valve block is valid (no mode 3, no duty above 100)?
+ * Returns that raw valve block (modes u32 LE, duty u8[16]) or NULL.  A shell may drive
+ * its pins from it at once (fp_pwm_mask_block checks the block), before handing the frame
+ * to fp_device_rx_frame at the same now_us, which applies it for good (state, cmd_seq,
+ * cmd_t_us, watchdog) - provided nothing else reached the core in between.  Read-only:
+ * it decides as the watchdog would at now_us (valid while the last valid CMD is younger
+ * than T2), so an interrupt may call it while the main loop is outside the core. */
+const uint8_t *fp_device_cmd_block(const fp_device_t *dev, const uint8_t *body, uint8_t len,
+                                   uint64_t now_us);
+
 /* Let time pass: the T1/T2 watchdog. Call at least once per millisecond. */
 void fp_device_poll(fp_device_t *dev, uint64_t now_us);
 
 /* Is a sample due at now_us? */
 int fp_device_sample_due(const fp_device_t *dev, uint64_t now_us);
 
-/* Take the due sample (A/D counts and debounced inputs read now) and send STATE. */
+/* Take the due sample (A/D counts and debounced inputs read now) and send STATE (or
+ * STATE_COMPACT) through hal.send. */
 void fp_device_sample(fp_device_t *dev, uint64_t now_us, const uint16_t adc[FP_N_ADC],
                       uint16_t di);
+
+/* A sample as taken, for a shell that builds and encodes its frame itself a step at a
+ * time (so that no step keeps a command waiting): fp_device_sample_take is quick (a copy
+ * of what the sample reports), fp_sample_body then packs the frame body. */
+typedef struct {
+    fp_msg_t msg;     /* msg.state: what the sample reports */
+    uint8_t type;     /* FP_STATE, FP_STATE_COMPACT, or 0: dropped (no room to send it) */
+    uint8_t safe_out; /* STATE_COMPACT: the outputs are the safe outputs */
+    uint16_t session, seq;
+    uint16_t outputs_gen; /* of s.applied: a digest made for the same generation holds */
+} fp_sample_t;
+
+/* Take the due sample into *out and return its type (0: dropped and counted, for lack of
+ * room in the transmit buffer).  The shell then packs (fp_sample_body), appends the
+ * CRC-32C, COBS-encodes and queues that frame before it sends anything else: hal.room had
+ * room for it and FP_TX_RESERVE more. */
+uint8_t fp_device_sample_take(fp_device_t *dev, uint64_t now_us, const uint16_t adc[FP_N_ADC],
+                              uint16_t di, fp_sample_t *out);
+
+/* The frame body (header and payload, no CRC) of a sample taken; digest is
+ * fp_valve_digest(&smp->msg.state.applied) (used by STATE_COMPACT).  Returns its length. */
+uint8_t fp_sample_body(const fp_sample_t *smp, uint16_t digest, uint8_t *body);
 
 /* The defaults a HELLO restores (spec.md section 4, CONFIG). */
 void fp_config_defaults(fp_config_t *cfg);

@@ -13,6 +13,13 @@
  *   Lock-step (--lockstep): as fast as possible, each millisecond waits for the plant.
  * - Signals: SIGUSR1 = hardware reset (prints "reset N"), SIGUSR2 = print a "stats" line,
  *   SIGTERM/SIGINT = quit.  --stats-ms N also prints stats every N ms of AVR time.
+ * - --host SPEC: a scripted host instead of the pty (fp_host.h), as fast as possible: the
+ *   run ends when its script does, with a "stats" line and a "host" summary line.
+ * - --timing FILE: decode the UART traffic with the firmware's own codec and write, in
+ *   simulated cycles, every command's last byte to the first coil pin it moved ("cmd")
+ *   and every PING's last byte to its PONG's last byte ("ping").  The line is modelled
+ *   as simavr clocks it: byte k of what the host sent ends one byte time after the later
+ *   of its arrival and the end of byte k-1.
  *
  * simavr 1.6 limits worked around here: its ADC models only channels 0..7 and does not
  * store ADCSRB, so the harness owns the ADCL/ADCH reads (all 16 channels from the plant)
@@ -42,6 +49,9 @@
 #include <simavr/sim_elf.h>
 #include <simavr/sim_io.h>
 
+#include "fp_codec.h"
+#include "fp_host.h"
+
 #define F_CPU 16000000ULL
 #define CYC_PER_US (F_CPU / 1000000ULL)
 #define CHUNK_US 100ULL
@@ -55,6 +65,9 @@
 #define A_ADCH 0x79
 #define A_ADCSRB 0x7B
 #define A_ADMUX 0x7C
+#define A_UCSR0A 0xC0
+#define A_UBRR0L 0xC4
+#define A_UBRR0H 0xC5
 
 #define N_ADC 16
 #define N_DI 12
@@ -68,6 +81,7 @@ static avr_t *avr;
 static int lockstep;
 static unsigned max_lag_us = 4000; /* --max-lag-us: real-time tolerance before a slip */
 static volatile sig_atomic_t want_reset, want_quit, want_stats;
+static FILE *timing; /* --timing FILE */
 
 /* ------------------------------------------------------------------ stats */
 typedef struct {
@@ -114,6 +128,9 @@ static void stats_print(void) {
     }
     printf("\n");
     fflush(stdout);
+    if (timing) {
+        fflush(timing);
+    }
     stats_reset();
 }
 
@@ -199,6 +216,77 @@ static void di_apply(uint16_t di, int force) {
     di_valid = 1;
 }
 
+/* ------------------------------------------------------------------ timing (--timing) */
+static fp_decoder_t tm_in, tm_out; /* host -> AVR and AVR -> host, as on the wire */
+static uint64_t line_free;          /* cycle at which the host -> AVR line is idle again */
+static uint64_t cmd_end;            /* last byte of a command not yet seen at the pins */
+static uint64_t rx_in, rx_taken;    /* bytes put on the line, receive interrupts started */
+static uint64_t cmd_byte;           /* byte number of that command's last byte */
+static uint64_t cmd_isr;            /* cycle its receive interrupt started (0: not yet) */
+static uint8_t cmd_sec;             /* the firmware section running when that interrupt came */
+static uint64_t ping_end[8];        /* last bytes of PINGs not yet answered, in order */
+static unsigned ping_n;
+
+/* Cycles per byte on UART0 as simavr 1.6 clocks it: (UBRR+1) * 8 (U2X) or 16, times 11
+ * bits (it counts a parity bit even with none configured). */
+static uint64_t uart_byte_cycles(void) {
+    unsigned ubrr = avr->data[A_UBRR0L] | ((avr->data[A_UBRR0H] & 0x0Fu) << 8);
+    unsigned per_bit = (ubrr + 1u) * ((avr->data[A_UCSR0A] & 0x02u) ? 8u : 16u);
+    return (uint64_t)per_bit * 11u;
+}
+
+/* A host byte entered the UART at the current cycle. */
+static void timing_in(uint8_t b) {
+    rx_in++;
+    uint64_t start = avr->cycle > line_free ? avr->cycle : line_free;
+    line_free = start + uart_byte_cycles();
+    fp_frame_t f;
+    if (fp_decoder_push(&tm_in, b, &f) != FP_ST_OK) {
+        return;
+    }
+    if (f.type == FP_CMD) {
+        cmd_end = line_free;
+        cmd_byte = rx_in;
+        cmd_isr = 0;
+        cmd_sec = 0xFF;
+    } else if (f.type == FP_PING && ping_n < 8) {
+        ping_end[ping_n++] = line_free;
+    }
+}
+
+/* The AVR started sending a byte at the current cycle (it ends one byte time later). */
+static void timing_out(uint8_t b) {
+    fp_frame_t f;
+    if (fp_decoder_push(&tm_out, b, &f) == FP_ST_OK && f.type == FP_PONG && ping_n) {
+        uint64_t end = avr->cycle + uart_byte_cycles();
+        fprintf(timing, "ping %llu %llu\n", (unsigned long long)ping_end[0],
+                (unsigned long long)(end - ping_end[0]));
+        memmove(ping_end, ping_end + 1, --ping_n * sizeof ping_end[0]);
+    }
+}
+
+/* The receive interrupt started running (one per byte taken from the UART). */
+static void timing_rx_isr(struct avr_irq_t *irq, uint32_t value, void *param) {
+    (void)irq;
+    (void)param;
+    if (value) {
+        if (++rx_taken == cmd_byte) {
+            cmd_isr = avr->cycle;
+            cmd_sec = sec_cur;
+        }
+    }
+}
+
+/* A coil pin changed at `cycle`. */
+static void timing_pins(uint64_t cycle) {
+    if (cmd_end && cycle >= cmd_end) {
+        fprintf(timing, "cmd %llu %llu %lld %u\n", (unsigned long long)cmd_end,
+                (unsigned long long)(cycle - cmd_end),
+                cmd_isr ? (long long)(cmd_isr - cmd_end) : -1LL, cmd_sec);
+        cmd_end = 0;
+    }
+}
+
 /* ------------------------------------------------------------------ coils */
 static const char coil_ports[4] = {'A', 'C', 'L', 'B'}; /* mask bytes 0..3 */
 static uint32_t coils;
@@ -206,6 +294,9 @@ static uint64_t on_since[N_COILS], on_acc[N_COILS];
 
 static void coils_set(uint32_t mask, uint64_t cycle) {
     uint32_t changed = mask ^ coils;
+    if (changed && timing) {
+        timing_pins(cycle);
+    }
     for (int b = 0; changed; b++, changed >>= 1) {
         if (!(changed & 1u)) {
             continue;
@@ -252,11 +343,19 @@ static uint8_t in_buf[4096];
 static size_t in_len, in_pos;
 static uart_pty_t stock_pty;
 static int use_stock, stock_sleep;
+static int host_mode; /* --host: the scripted host feeds in_buf, no pty */
 
 static void uart_out(struct avr_irq_t *irq, uint32_t value, void *param) {
     (void)irq;
     (void)param;
     st.tx_bytes++;
+    if (timing) {
+        timing_out((uint8_t)value);
+    }
+    if (host_mode) {
+        host_device_byte((uint8_t)value, avr->cycle + uart_byte_cycles());
+        return; /* no pty */
+    }
     if (out_len < sizeof out_buf) {
         out_buf[out_len++] = (uint8_t)value;
     } else {
@@ -344,7 +443,7 @@ static void uart_pump(void) {
     if (use_stock) {
         return;
     }
-    if (in_pos == in_len) {
+    if (in_pos == in_len && !host_mode) {
         ssize_t n = read(pty_master, in_buf, sizeof in_buf);
         in_pos = 0;
         in_len = n > 0 ? (size_t)n : 0;
@@ -354,6 +453,9 @@ static void uart_pump(void) {
     }
     avr_irq_t *in = avr_io_getirq(avr, AVR_IOCTL_UART_GETIRQ('0'), UART_IRQ_INPUT);
     while (in_pos < in_len && !uart_xoff) {
+        if (timing) {
+            timing_in(in_buf[in_pos]);
+        }
         avr_raise_irq(in, in_buf[in_pos++]);
         st.rx_bytes++;
     }
@@ -375,6 +477,33 @@ static void uart_pump(void) {
             out_len = 0;
         }
     }
+}
+
+/* The scripted host's bytes, at the exact cycle they are due (a cycle timer). */
+static avr_cycle_count_t host_timer(avr_t *a, avr_cycle_count_t when, void *param);
+
+static void host_arm(void) {
+    uint64_t due = host_next_due();
+    avr_cycle_timer_cancel(avr, host_timer, NULL);
+    if (due != UINT64_MAX) {
+        avr_cycle_timer_register(avr, due > avr->cycle ? due - avr->cycle : 1, host_timer, NULL);
+    }
+}
+
+static avr_cycle_count_t host_timer(avr_t *a, avr_cycle_count_t when, void *param) {
+    (void)when;
+    (void)param;
+    if (in_pos == in_len) {
+        in_pos = in_len = 0;
+    }
+    size_t room = sizeof in_buf - in_len;
+    in_len += (size_t)host_take(a->cycle, in_buf + in_len, room > 512 ? 512 : (int)room);
+    uart_pump(); /* into the UART now, as far as its FIFO takes them */
+    uint64_t due = host_next_due();
+    if (due == UINT64_MAX) {
+        return 0;
+    }
+    return due > a->cycle ? due : a->cycle + 1;
 }
 
 /* ------------------------------------------------------------------ plant socket */
@@ -561,7 +690,7 @@ static void usage(void) {
     fprintf(stderr, "usage: fp_simavr --elf FIRMWARE.elf [--lockstep] [--plant SOCKET] "
                     "[--stats-ms N] [--max-lag-us N] [--plant-batch-ms N] [--stock-uart-pty] "
                     "[--stock-sleep] "
-                    "[--profile FILE]\n");
+                    "[--profile FILE] [--timing FILE] [--host SPEC]\n");
 }
 
 int main(int argc, char **argv) {
@@ -576,6 +705,22 @@ int main(int argc, char **argv) {
         else if (!strcmp(argv[i], "--profile") && i + 1 < argc) {
             prof_path = argv[++i];
             prof = calloc(1u << 17, sizeof *prof);
+        }
+        else if (!strcmp(argv[i], "--host") && i + 1 < argc) {
+            if (host_init(argv[++i], CYC_PER_US) < 0) {
+                return 2;
+            }
+            host_mode = 1;
+            lockstep = 1; /* as fast as possible; a plant, if any, in lock-step */
+        }
+        else if (!strcmp(argv[i], "--timing") && i + 1 < argc) {
+            timing = fopen(argv[++i], "w");
+            if (!timing) {
+                perror(argv[i]);
+                return 2;
+            }
+            fp_decoder_init(&tm_in);
+            fp_decoder_init(&tm_out);
         }
         else if (!strcmp(argv[i], "--stock-uart-pty")) use_stock = 1;
         else if (!strcmp(argv[i], "--stock-sleep")) stock_sleep = 1;
@@ -625,6 +770,10 @@ int main(int argc, char **argv) {
             avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ(coil_ports[k]), IOPORT_IRQ_REG_PORT),
             port_notify, (void *)(uintptr_t)k);
     }
+    if (timing) {
+        avr_irq_t *running = avr_get_interrupt_irq(avr, 25); /* USART0_RX */
+        if (running) avr_irq_register_notify(running + AVR_INT_IRQ_RUNNING, timing_rx_isr, NULL);
+    }
     if (!use_stock && pty_open() < 0) return 1;
     uart_connect();
     uart_flags();
@@ -654,9 +803,20 @@ int main(int argc, char **argv) {
     uint64_t wall0 = mono_us(), avr_us0 = avr->cycle / CYC_PER_US;
     uint64_t next_stats = stats_ms ? avr->cycle + stats_ms * MS_CYC : UINT64_MAX;
     uint32_t resets = 0;
+    if (host_mode) {
+        host_arm();
+    }
     while (!want_quit) {
         if (run_chunk() < 0) return 1;
         uart_pump();
+        if (host_mode) {
+            host_arm(); /* (device bytes may have scheduled answers) */
+            if (host_done(avr->cycle)) {
+                stats_print();
+                host_report(stdout);
+                break;
+            }
+        }
         if (avr->cycle >= next_ms_cycle) {
             if (plant_exchange(next_ms_cycle) < 0) {
                 fprintf(stderr, "fp_simavr: plant socket closed\n");
@@ -709,5 +869,6 @@ int main(int argc, char **argv) {
     }
     if (use_stock) uart_pty_stop(&stock_pty);
     prof_write();
+    if (timing) fclose(timing);
     return 0;
 }

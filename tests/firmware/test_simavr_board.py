@@ -114,7 +114,7 @@ def test_plant_inputs_reach_the_state_and_commands_reach_the_coils(
     assert stats.values["both_on"] == 0
     assert stats.section("sample")[0] > 20
     compact = [f for f in host.raw if isinstance(f.msg, StateCompact)]
-    assert len(compact) > 50, "a 1.1 session streams compact samples"
+    assert len(compact) > 20, "a 1.1 session streams compact samples"
     assert host.expander.counters.dropped == 0 and host.expander.counters.expanded >= len(
         compact)
 

@@ -22,6 +22,7 @@
 #include <avr/io.h>
 #include <avr/sleep.h>
 #include <avr/wdt.h>
+#include <string.h>
 #include <util/atomic.h>
 
 #include "../fp_debounce.h"
@@ -59,9 +60,20 @@ static volatile uint8_t tx_buf[TX_SIZE];
 static volatile uint16_t tx_head, tx_tail;
 static volatile uint8_t wake; /* set by the interrupts the main loop must act on */
 
-/* Store each received byte, hand-written (5 registers saved: ~35 cycles of the 160 a
- * byte takes at 1 Mbaud).  The main loop decodes it at once: its sleep loop never sleeps
- * with a byte waiting (see rx_decode). */
+static fp_decoder_t rxd;              /* the received frame being decoded */
+static volatile uint8_t dec_busy;     /* the main loop is decoding (rxd) */
+static volatile uint8_t rx_oversize;  /* frames dropped past the MTU (framing errors) */
+static volatile uint8_t fast_running; /* rx_isr_decode is running (interrupts on) */
+static volatile uint8_t fast_pending; /* it decoded a frame the main loop has to handle */
+void rx_isr_decode(void) __attribute__((used, externally_visible)); /* (called from asm) */
+
+/* Decode each received byte as it arrives, hand-written.  Unless the main loop holds the
+ * decoder: a byte inside a COBS block (most of them) is stored in the frame and folded
+ * into its CRC-32C right here (~100 cycles of the 160 a byte takes at 1 Mbaud); any
+ * other byte (a code byte, the delimiter) goes through the ring to rx_isr_decode (the
+ * registers a C function may clobber saved too), which at a delimiter moves a valid
+ * command's pins at once, whatever the main loop is busy with.  While the main loop holds
+ * the decoder, bytes wait in the ring for it. */
 ISR(USART0_RX_vect, ISR_NAKED) {
     __asm__ __volatile__(
         "push r24\n\t"
@@ -78,6 +90,101 @@ ISR(USART0_RX_vect, ISR_NAKED) {
         "inc r25\n\t"
         "sts %[lost], r25\n"
         "1:\n\t"
+        /* the quick case: nobody else decodes, nothing waits in the ring, not a delimiter:
+         * a code byte or a data byte, as fp_decoder_step handles them */
+        "lds r30, %[dbusy]\n\t"
+        "lds r31, %[running]\n\t"
+        "or r30, r31\n\t"
+        "lds r31, %[pending]\n\t"
+        "or r30, r31\n\t"
+        "breq .+2\n\t"
+        "rjmp 4f\n\t"
+        "lds r30, %[head]\n\t"
+        "lds r31, %[tail]\n\t"
+        "cp r30, r31\n\t"
+        "breq .+2\n\t"
+        "rjmp 4f\n\t"
+        "tst r24\n\t"
+        "brne .+2\n\t"
+        "rjmp 4f\n\t"
+        "lds r30, %[dstate]\n\t"
+        "cpi r30, %[body_state]\n\t"
+        "breq 5f\n\t"
+        "cpi r30, %[idle_state]\n\t"
+        "breq 6f\n\t"
+        "rjmp 4f\n"
+        "5:\n\t"
+        "lds r25, %[dleft]\n\t"
+        "tst r25\n\t"
+        "breq 6f\n\t"
+        "dec r25\n\t" /* a data byte */
+        "sts %[dleft], r25\n\t"
+        "rjmp 7f\n"
+        "6:\n\t" /* a code byte: its block's length, and whether a zero ends it */
+        "lds r31, %[dzero]\n\t"
+        "mov r25, r24\n\t"
+        "dec r25\n\t"
+        "sts %[dleft], r25\n\t"
+        "ldi r25, 1\n\t"
+        "cpi r24, 0xFF\n\t"
+        "brne .+2\n\t"
+        "ldi r25, 0\n\t"
+        "sts %[dzero], r25\n\t"
+        "ldi r25, %[body_state]\n\t"
+        "sts %[dstate], r25\n\t"
+        "tst r31\n\t"
+        "brne .+2\n\t"
+        "rjmp 3f\n\t"
+        "clr r24\n" /* the previous block's implied zero is data now */
+        "7:\n\t" /* r24 goes into the frame and its CRC */
+        "lds r30, %[dlen]\n\t"
+        "cpi r30, %[mtu]\n\t"
+        "brlo 8f\n\t"
+        "ldi r25, %[skip_state]\n\t" /* past the MTU: drop it up to its delimiter */
+        "sts %[dstate], r25\n\t"
+        "lds r25, %[oversize]\n\t"
+        "inc r25\n\t"
+        "sts %[oversize], r25\n\t"
+        "rjmp 3f\n"
+        "8:\n\t"
+        "mov r25, r30\n\t"
+        "inc r25\n\t"
+        "sts %[dlen], r25\n\t"
+        "ldi r31, 0\n\t"
+        "subi r30, lo8(-(%[dbody]))\n\t"
+        "sbci r31, hi8(-(%[dbody]))\n\t"
+        "st Z, r24\n\t"
+        "push r18\n\t"
+        "push r19\n\t"
+        "push r20\n\t"
+        "push r21\n\t"
+        "lds r18, %[dcrc]\n\t"
+        "lds r19, %[dcrc]+1\n\t"
+        "lds r20, %[dcrc]+2\n\t"
+        "lds r21, %[dcrc]+3\n\t"
+        "eor r24, r18\n\t" /* the table index; the planes are 256-aligned */
+        "mov r30, r24\n\t"
+        "ldi r31, hi8(%[planes])\n\t"
+        "ld r18, Z\n\t"
+        "eor r18, r19\n\t"
+        "inc r31\n\t"
+        "ld r19, Z\n\t"
+        "eor r19, r20\n\t"
+        "inc r31\n\t"
+        "ld r20, Z\n\t"
+        "eor r20, r21\n\t"
+        "inc r31\n\t"
+        "ld r21, Z\n\t"
+        "sts %[dcrc], r18\n\t"
+        "sts %[dcrc]+1, r19\n\t"
+        "sts %[dcrc]+2, r20\n\t"
+        "sts %[dcrc]+3, r21\n\t"
+        "pop r21\n\t"
+        "pop r20\n\t"
+        "pop r19\n\t"
+        "pop r18\n\t"
+        "rjmp 3f\n"
+        "4:\n\t"
         "lds r30, %[head]\n\t"
         "mov r25, r30\n\t"
         "inc r25\n\t"
@@ -89,6 +196,34 @@ ISR(USART0_RX_vect, ISR_NAKED) {
         "sbci r31, hi8(-(%[buf]))\n\t"
         "st Z, r24\n\t"
         "sts %[head], r25\n\t"
+        "lds r24, %[dbusy]\n\t" /* decode now unless someone holds the decoder */
+        "lds r25, %[running]\n\t"
+        "or r24, r25\n\t"
+        "lds r25, %[pending]\n\t"
+        "or r24, r25\n\t"
+        "brne 3f\n\t"
+        "push r0\n\t"
+        "push r1\n\t"
+        "clr r1\n\t"
+        "push r18\n\t"
+        "push r19\n\t"
+        "push r20\n\t"
+        "push r21\n\t"
+        "push r22\n\t"
+        "push r23\n\t"
+        "push r26\n\t"
+        "push r27\n\t"
+        "call rx_isr_decode\n\t"
+        "pop r27\n\t"
+        "pop r26\n\t"
+        "pop r23\n\t"
+        "pop r22\n\t"
+        "pop r21\n\t"
+        "pop r20\n\t"
+        "pop r19\n\t"
+        "pop r18\n\t"
+        "pop r1\n\t"
+        "pop r0\n\t"
         "rjmp 3f\n"
         "2:\n\t"
         "lds r25, %[lost]\n\t" /* ring full */
@@ -105,7 +240,12 @@ ISR(USART0_RX_vect, ISR_NAKED) {
         :
         : [ucsra] "n"(_SFR_MEM_ADDR(UCSR0A)), [udr] "n"(_SFR_MEM_ADDR(UDR0)),
           [dor] "n"(DOR0), [lost] "i"(&rx_lost), [head] "i"(&rx_head), [tail] "i"(&rx_tail),
-          [buf] "i"(rx_buf));
+          [buf] "i"(rx_buf), [dbusy] "i"(&dec_busy), [running] "i"(&fast_running),
+          [pending] "i"(&fast_pending), [dstate] "i"(&rxd.state), [dleft] "i"(&rxd.left),
+          [dlen] "i"(&rxd.len), [dbody] "i"(rxd.body), [dcrc] "i"(&rxd.crc),
+          [planes] "i"(fp_crc_planes), [body_state] "n"(FP_DEC_BODY),
+          [idle_state] "n"(FP_DEC_IDLE), [skip_state] "n"(FP_DEC_SKIP), [mtu] "n"(FP_MTU),
+          [dzero] "i"(&rxd.zero), [oversize] "i"(&rx_oversize));
 }
 
 /* One byte per UDRE interrupt (every 10 us at 1 Mbaud while sending), hand-written: it
@@ -161,8 +301,94 @@ static uint16_t uart_room(void *ctx) {
     return (uint16_t)((t - tx_head - 1u) & (TX_SIZE - 1u));
 }
 
+/* ------------------------------------------------------------------ transmit job */
+/* A sample's frame is built, CRC'd and COBS-encoded into the transmit ring a step at a
+ * time (job_step), so that a command arriving meanwhile waits one step, not a frame. */
+#define JOB_CRC_STEP 24u
+enum { JOB_IDLE = 0, JOB_DIGEST, JOB_PACK, JOB_CRC, JOB_COBS, JOB_COPY };
+static fp_sample_t job_smp;
+static uint8_t job_body[FP_MTU];
+static uint8_t job_wire[FP_MAX_ENCODED];
+static uint8_t job_len, job_pos, job_phase;
+static uint32_t job_crc;
+static uint16_t job_head; /* where the job writes (published to tx_head block by block) */
+static uint16_t digest, digest_gen;
+static uint8_t digest_valid;
+
+static void job_start(void) {
+    job_phase = job_smp.type == FP_STATE_COMPACT ? JOB_DIGEST : JOB_PACK;
+}
+
+/* One step: the digest of the outputs, packing the body, CRC of up to JOB_CRC_STEP bytes,
+ * COBS, or the copy into the ring (published at once). */
+static void job_step(void) {
+    if (job_phase == JOB_IDLE) {
+        return; /* (a reply finished it meanwhile: job_finish) */
+    }
+    if (job_phase == JOB_DIGEST) {
+        if (!digest_valid || digest_gen != job_smp.outputs_gen) {
+            digest = fp_valve_digest(&job_smp.msg.state.applied);
+            digest_gen = job_smp.outputs_gen;
+            digest_valid = 1;
+        }
+        job_phase = JOB_PACK;
+        return;
+    }
+    if (job_phase == JOB_PACK) {
+        job_len = fp_sample_body(&job_smp, digest, job_body);
+        job_pos = 0;
+        job_crc = 0;
+        job_head = tx_head;
+        job_phase = JOB_CRC;
+        return;
+    }
+    if (job_phase == JOB_CRC) {
+        uint8_t k = (uint8_t)(job_len - job_pos);
+        if (k > JOB_CRC_STEP) {
+            k = JOB_CRC_STEP;
+        }
+        job_crc = fp_crc32c(job_body + job_pos, k, job_crc);
+        job_pos = (uint8_t)(job_pos + k);
+        if (job_pos == job_len) {
+            for (uint8_t i = 0; i < 4; i++) {
+                job_body[job_len++] = (uint8_t)(job_crc >> (8 * i));
+            }
+            job_pos = 0;
+            job_phase = JOB_COBS;
+        }
+        return;
+    }
+    if (job_phase == JOB_COBS) { /* the whole frame at once (~45 bytes: short) */
+        job_len = (uint8_t)fp_cobs_encode(job_body, job_len, job_wire);
+        job_wire[job_len++] = 0;
+        job_phase = JOB_COPY;
+        return;
+    }
+    uint8_t *buf = (uint8_t *)tx_buf; /* the UDRE interrupt reads only up to tx_head */
+    uint16_t h = job_head;
+    uint16_t first = (uint16_t)(TX_SIZE - h); /* up to the end of the ring, then from 0 */
+    if (first > job_len) {
+        first = job_len;
+    }
+    memcpy(buf + h, job_wire, first);
+    memcpy(buf, job_wire + first, (size_t)(job_len - first));
+    h = (uint16_t)((h + job_len) & (TX_SIZE - 1u));
+    job_phase = JOB_IDLE;
+    ATOMIC_BLOCK(ATOMIC_RESTORESTATE) {
+        tx_head = h;
+        UCSR0B |= _BV(UDRIE0);
+    }
+}
+
+static void job_finish(void) {
+    while (job_phase) {
+        job_step();
+    }
+}
+
 /* Queue a whole frame, or nothing if it does not fit: never wait (the core counts it). */
 static uint8_t uart_send(void *ctx, const uint8_t *frame, uint8_t len) {
+    job_finish(); /* a reply goes after the STATE being encoded */
     if (len > uart_room(ctx)) {
         return 0;
     }
@@ -194,11 +420,23 @@ static uint8_t plan_cur;
 static volatile uint16_t pwm_countdown; /* ticks to the next PWM edge */
 static volatile uint32_t wake_at;       /* the tick at which the main loop has work */
 
+/* The four ports are written one after the other: first with only the coils that stay on
+ * (every coil going off goes off), then with the new mask (every coil going on goes on),
+ * so that a channel reversing (extend to contract) never has both coils on, not even for
+ * the cycles between two port writes.  Interrupts off (the tick writes them too). */
+static uint32_t coils_now;
+
 static void coils_write(uint32_t m) {
-    PORTA = (uint8_t)m;         /* extend ch 0..7 */
-    PORTC = (uint8_t)(m >> 8);  /* extend ch 8..15 */
-    PORTL = (uint8_t)(m >> 16); /* contract ch 0..7 */
-    PORTB = (uint8_t)(m >> 24); /* contract ch 8..15 */
+    uint32_t keep = m & coils_now;
+    PORTA = (uint8_t)keep; /* extend ch 0..7 */
+    PORTC = (uint8_t)(keep >> 8); /* extend ch 8..15 */
+    PORTL = (uint8_t)(keep >> 16); /* contract ch 0..7 */
+    PORTB = (uint8_t)(keep >> 24); /* contract ch 8..15 */
+    PORTA = (uint8_t)m;
+    PORTC = (uint8_t)(m >> 8);
+    PORTL = (uint8_t)(m >> 16);
+    PORTB = (uint8_t)(m >> 24);
+    coils_now = m;
 }
 
 static void __attribute__((noinline)) pwm_on_edge(void) {
@@ -207,6 +445,13 @@ static void __attribute__((noinline)) pwm_on_edge(void) {
     pwm_countdown = n;
 }
 
+/* The position of this tick in the PWM period and the largest duty whose on-time is over
+ * there (fp_pwm_ended), kept by the tick: a command arriving needs them at once. */
+static volatile uint16_t pwm_tick_pos;
+static volatile uint8_t pwm_ended;
+static const uint16_t *volatile pwm_ticks; /* the duty table of the plan in force */
+static volatile uint16_t pwm_period_ticks;
+
 /* The tick: count time, and switch the coils at a PWM edge (at most 17 per period). */
 ISR(TIMER2_COMPA_vect) {
     uint32_t t = ticks + 1u;
@@ -214,6 +459,18 @@ ISR(TIMER2_COMPA_vect) {
     if ((int32_t)(t - wake_at) >= 0) {
         wake = 1;
     }
+    uint16_t p = (uint16_t)(pwm_tick_pos + 1u);
+    uint8_t e = pwm_ended;
+    if (p >= pwm_period_ticks) {
+        p = 0;
+        e = 0;
+    }
+    pwm_tick_pos = p;
+    const uint16_t *tk = pwm_ticks;
+    while (tk && e < 99u && tk[e + 1u] <= p) { /* (no table before the first plan) */
+        e++;
+    }
+    pwm_ended = e;
     if (--pwm_countdown == 0) {
         pwm_on_edge();
     }
@@ -226,44 +483,126 @@ static void timer_init(void) {
     TCCR2B = _BV(CS21) | _BV(CS20);                   /* clk/32: 2 us per count */
 }
 
-/* Device microseconds since boot: a 64-bit base kept by the main loop plus the 32-bit
- * tick count since (the tick interrupt stays free of 64-bit arithmetic). */
-static uint64_t clk_base_us;
+/* Device microseconds since boot: a 64-bit base kept by the main loop (as two 32-bit
+ * halves: the AVR's generic 64-bit addition is slow) plus the 32-bit tick count since
+ * (the tick interrupt stays free of 64-bit arithmetic). */
+static uint32_t clk_base_lo, clk_base_hi;
 static uint32_t clk_base_ticks;
 
+/* Interrupts stay off throughout: the receive interrupt reads the clock too. */
 static uint64_t now_us(void) {
-    uint32_t t;
-    uint8_t count;
+    union {
+        uint64_t v;
+        uint32_t half[2]; /* little-endian: low half first (no 64-bit shift: a libgcc call) */
+    } r;
     ATOMIC_BLOCK(ATOMIC_RESTORESTATE) {
-        t = ticks;
-        count = TCNT2;
+        uint32_t t = ticks;
+        uint8_t count = TCNT2;
         if (TIFR2 & _BV(OCF2A)) { /* wrapped, ISR not run yet */
             count = TCNT2;
             t++;
         }
+        uint32_t d = t - clk_base_ticks;
+        if (d >= 256u) { /* keeps d * TICK_US + count * 2 within 16 bits */
+            uint32_t add = d * TICK_US;
+            clk_base_lo += add;
+            clk_base_hi += clk_base_lo < add;
+            clk_base_ticks = t;
+            d = 0;
+        }
+        uint16_t small = (uint16_t)((uint16_t)d * TICK_US + (uint16_t)(count << 1));
+        r.half[0] = clk_base_lo + small;
+        r.half[1] = clk_base_hi + (r.half[0] < small);
     }
-    uint32_t d = t - clk_base_ticks;
-    if (d >= 256u) { /* keeps d * TICK_US + count * 2 within 16 bits */
-        clk_base_us += (uint32_t)d * TICK_US;
-        clk_base_ticks = t;
-        d = 0;
-    }
-    return clk_base_us + (uint16_t)((uint16_t)d * TICK_US + (uint16_t)(count << 1));
+    return r.v;
 }
 
-/* Hand a new plan to the tick interrupt: built in the spare buffer, switched with
- * interrupts off at the current position of the period (a few microseconds), and the
- * coils set at once. */
-static void pwm_load(const fp_valves_t *v, uint16_t period_ms) {
-    uint8_t spare = (uint8_t)(plan_cur ^ 1u);
-    fp_pwm_plan(&plans[spare], v, (uint16_t)(period_ms * TICKS_PER_MS));
+/* The pins of a valid CMD the moment it arrived (pwm_fast): the tick interrupt's edges
+ * are held until its plan is installed (pwm_apply, right after the core applied it). */
+static volatile uint8_t pwm_frozen;
+static volatile uint8_t fast_gen; /* +1 per pwm_fast: a plan made before it is stale */
+
+/* Drive the coils to a command's raw valve block now, at the current position of the
+ * period (the mask its plan will give there), and hold the tick interrupt's edges until
+ * its plan is installed.  An invalid block moves nothing. */
+static void pwm_fast(const uint8_t *block) {
     ATOMIC_BLOCK(ATOMIC_RESTORESTATE) {
-        uint16_t next = pwm.pos ? pwm.pos : pwm.plan->period;
-        uint16_t n;
-        coils_write(fp_pwm_seek(&pwm, &plans[spare], (uint16_t)(next - pwm_countdown), &n));
-        pwm_countdown = n;
+        uint32_t mask;
+        if (fp_pwm_mask_block(block, pwm_ended, &mask)) {
+            coils_write(mask);
+            pwm_frozen = 1;
+            pwm_countdown = 0xFFFFu;
+            fast_gen++;
+        }
     }
-    plan_cur = spare;
+}
+
+/* The plan the main loop is asked for (pwm_request, inside the core) and makes outside
+ * it (pwm_apply), so that the next command never waits for a plan. */
+static fp_valves_t plan_out;
+static uint16_t plan_out_gen, plan_period_ms, seen_gen, seen_period;
+static uint8_t plan_want; /* 0 nothing, 1 resume the plan in force, 2 a new plan */
+
+/* Inside the core: what the outputs need now. */
+static void pwm_request(const fp_device_t *d) {
+    if (d->outputs_gen != seen_gen || d->config.pwm_period_ms != seen_period) {
+        plan_out = d->outputs;
+        plan_out_gen = d->outputs_gen;
+        plan_period_ms = d->config.pwm_period_ms;
+        plan_want = 2;
+    } else if (pwm_frozen && !plan_want) {
+        plan_want = 1; /* a command gave the same outputs: the plan in force holds */
+    }
+}
+
+/* Outside the core: build the plan asked for in the spare buffer and hand it to the tick
+ * interrupt at the current position of the period (a few microseconds with interrupts
+ * off), the coils set at once - unless a newer command's pins went out meanwhile (its
+ * own request follows: the core has not applied it yet). */
+static void pwm_apply(void) {
+    while (plan_want) {
+        uint8_t want = plan_want, gen = fast_gen, spare = plan_cur;
+        plan_want = 0;
+        if (want == 2) {
+            spare = (uint8_t)(plan_cur ^ 1u);
+            fp_pwm_plan(&plans[spare], &plan_out, (uint16_t)(plan_period_ms * TICKS_PER_MS));
+        }
+        const fp_pwm_plan_t *plan = &plans[spare];
+        uint16_t pos0;
+        uint32_t tick0;
+        ATOMIC_BLOCK(ATOMIC_RESTORESTATE) {
+            pos0 = pwm_tick_pos;
+            tick0 = ticks;
+        }
+        uint16_t p0 = pos0 >= plan->period ? (uint16_t)(pos0 % plan->period) : pos0;
+        uint8_t ended = fp_pwm_ended(plan, p0); /* (outside: a search of the duty table) */
+        ATOMIC_BLOCK(ATOMIC_RESTORESTATE) {
+            if (gen == fast_gen) {
+                uint16_t n, pos = p0;
+                for (uint32_t k = ticks - tick0; k; k--) { /* the ticks since */
+                    if (++pos >= plan->period) {
+                        pos = 0;
+                        ended = 0;
+                    }
+                    while (ended < 99u && plan->ticks[ended + 1u] <= pos) {
+                        ended++;
+                    }
+                }
+                coils_write(fp_pwm_seek(&pwm, plan, pos, &n));
+                pwm_countdown = n;
+                pwm_frozen = 0;
+                pwm_tick_pos = pos;
+                pwm_period_ticks = plan->period;
+                pwm_ticks = plan->ticks;
+                pwm_ended = ended;
+                plan_cur = spare;
+                if (want == 2) {
+                    seen_gen = plan_out_gen;
+                    seen_period = plan_period_ms;
+                }
+            }
+        }
+    }
 }
 
 /* The tick at which the core's next sample falls (so the loop reads the clock only
@@ -360,15 +699,39 @@ static uint16_t read_di(void) {
 /* ------------------------------------------------------------------ main */
 static fp_device_t dev;
 static fp_debounce_t debounce;
-static fp_decoder_t rxd;
-static uint16_t seen_gen, seen_period;
 static uint8_t frames_handled; /* since the main loop last looked */
+static fp_status_t fast_st;       /* the frame rx_isr_decode decoded (pending) */
+static uint64_t fast_t0;          /* and the device time its pins moved at */
 
-/* Decode the bytes received so far (COBS and CRC advance byte by byte), and handle a
- * frame the moment its delimiter arrives: a CMD's outputs go to the pins from here.
- * Returns 1 if a frame was handled (t0: the device time it was handled at). */
-static uint8_t rx_decode(uint64_t *t0, uint8_t *have_t0) {
-    uint8_t handled = 0;
+/* The frame in rxd ended with status st at device time t0 (its pins moved already if it
+ * is a valid CMD): the core applies it for good and asks for its PWM plan (made when the
+ * main loop calls pwm_apply: the next command never waits for a plan).  Only the main
+ * loop calls this, while the receive interrupt does not decode (a frame is pending, or
+ * the main loop holds the decoder), so the interrupt never reads the core meanwhile. */
+static void rx_handle(fp_status_t st, uint64_t t0) {
+    GPIOR0 = 2;
+    fp_device_rx_frame(&dev, st, rxd.body, rxd.len, t0);
+    pwm_request(&dev);
+    GPIOR0 = 0;
+    frames_handled = 1;
+}
+
+/* The command path: the moment a frame's delimiter is decoded, a valid CMD's pins move
+ * (only the checks stood between the delimiter and the pins).  fp_device_cmd_block only
+ * reads the core: the receive interrupt calls this while the main loop may be polling
+ * the watchdog or taking a sample (neither changes what it reads, but the state byte,
+ * whose change it foresees: it decides as the watchdog at t0 would). */
+static void __attribute__((noinline)) rx_ended(fp_status_t st, uint64_t t0) {
+    const uint8_t *block =
+        st == FP_ST_OK ? fp_device_cmd_block(&dev, rxd.body, rxd.len, t0) : 0;
+    if (block) {
+        pwm_fast(block);
+    }
+}
+
+/* Decode what the interrupt left in the ring (bytes that came while a frame was pending
+ * or the main loop decoded): inline, to outpace the line and let go. */
+static inline __attribute__((always_inline)) void rx_drain(void) {
     while (rx_tail != rx_head) {
         uint8_t b = rx_buf[rx_tail];
         rx_tail = (uint8_t)(rx_tail + 1u);
@@ -380,21 +743,116 @@ static uint8_t rx_decode(uint64_t *t0, uint8_t *have_t0) {
             dev.counters.framing_errors++;
             continue;
         }
-        if (!*have_t0) {
-            *t0 = now_us();
-            *have_t0 = 1;
-        }
-        GPIOR0 = 2;
-        fp_device_rx_frame(&dev, st, rxd.body, rxd.len, *t0);
-        if (dev.outputs_gen != seen_gen || dev.config.pwm_period_ms != seen_period) {
-            seen_gen = dev.outputs_gen; /* a CMD changed the outputs: to the pins now */
-            seen_period = dev.config.pwm_period_ms;
-            pwm_load(&dev.outputs, seen_period);
-        }
-        GPIOR0 = 0;
-        handled = frames_handled = 1;
+        uint64_t t0 = now_us();
+        rx_ended(st, t0);
+        rx_handle(st, t0);
     }
-    return handled;
+}
+
+static void rx_backlog(void) {
+    for (;;) {
+        cli();
+        if (rx_tail == rx_head || fast_pending) {
+            sei();
+            return;
+        }
+        dec_busy = 1;
+        sei();
+        rx_drain();
+        dec_busy = 0; /* (a byte that came after the last look is seen next round) */
+    }
+}
+
+/* The frame the receive interrupt decoded (and whose pins it moved), handled at its own
+ * time, then whatever waited behind it. */
+static void handle_pending(void) {
+    rx_handle(fast_st, fast_t0);
+    fast_pending = 0; /* (the interrupt decodes again from here) */
+    rx_backlog();
+}
+
+/* Device time for the core (the watchdog, a sample): read after every frame decoded so
+ * far was handled, with interrupts off, so that the core sees everything in time order
+ * (a frame the interrupt decodes later has a later time). */
+static uint64_t core_now(void) {
+    for (;;) {
+        cli();
+        if (!fast_pending) {
+            uint64_t t = now_us(); /* (keeps interrupts off: ATOMIC_RESTORESTATE) */
+            sei();
+            return t;
+        }
+        sei();
+        handle_pending();
+    }
+}
+
+/* Called by the receive interrupt (interrupts on, fast_running set) at the end of a
+ * frame: move a valid CMD's pins and leave the frame to the main loop (fast_pending). */
+static void __attribute__((noinline)) rx_isr_frame(fp_status_t st) {
+    uint64_t t0 = now_us();
+    rx_ended(st, t0);
+    fast_st = st;
+    fast_t0 = t0;
+    fast_pending = 1;
+    wake = 1;
+}
+
+/* Called by the receive interrupt with interrupts off, when nobody decodes: decode what
+ * was received, with interrupts on (a byte arriving meanwhile only joins the ring), and at
+ * the end of a frame move a valid CMD's pins and leave the frame to the main loop. */
+void rx_isr_decode(void) {
+    fast_running = 1;
+    sei();
+    for (;;) {
+        while (rx_tail != rx_head) {
+            uint8_t b = rx_buf[rx_tail];
+            rx_tail = (uint8_t)(rx_tail + 1u);
+            fp_status_t st = fp_decoder_step(&rxd, b);
+            if (st == FP_ST_PENDING) {
+                continue;
+            }
+            if (st == FP_ST_OVERSIZE) {
+                rx_oversize++;
+                continue;
+            }
+            rx_isr_frame(st);
+            cli();
+            fast_running = 0;
+            return; /* the frame in rxd is handled before another byte is decoded */
+        }
+        cli();
+        if (rx_tail == rx_head) {
+            fast_running = 0;
+            return;
+        }
+        sei();
+    }
+}
+
+/* The main loop's share of receiving: the frame the interrupt decoded, what it left. */
+static void rx_decode_work(void);
+
+static inline __attribute__((always_inline)) void rx_decode(void) {
+    if (fast_pending || rx_tail != rx_head || rx_oversize || plan_want) {
+        rx_decode_work();
+    }
+}
+
+static void __attribute__((noinline)) rx_decode_work(void) {
+    if (fast_pending) {
+        handle_pending();
+    }
+    rx_backlog();
+    if (rx_oversize) {
+        uint8_t n;
+        ATOMIC_BLOCK(ATOMIC_RESTORESTATE) {
+            n = rx_oversize;
+            rx_oversize = 0;
+        }
+        dev.counters.framing_errors += n;
+    }
+    pwm_apply();
 }
 
 static uint32_t boot_count_increment(void) {
@@ -410,20 +868,30 @@ static uint32_t boot_count_increment(void) {
 int main(void) {
     uint8_t cause = mcusr_at_boot & 0x1Fu;
     pins_init();
+    /* the time base first, so that device time counts from the reset, not from the end of
+     * the initialisation (the CRC tables, the EEPROM); the tick interrupt does nothing
+     * else until the PWM plan is in place (its countdown starts at 0: 13 s away) */
+    timer_init();
+    sei();
     uint32_t boots = boot_count_increment();
     fp_hal_t hal = {uart_send, uart_room, 0};
     fp_device_init(&dev, &hal, boots, cause, MAX_RATE_HZ, LINE_BITS_PER_S);
     fp_decoder_init(&rxd);
     fp_pwm_plan(&plans[0], &dev.outputs, (uint16_t)(dev.config.pwm_period_ms * TICKS_PER_MS));
-    uint16_t to_next;
-    coils_write(fp_pwm_seek(&pwm, &plans[0], 0, &to_next));
-    pwm_countdown = to_next;
+    ATOMIC_BLOCK(ATOMIC_RESTORESTATE) {
+        uint16_t to_next;
+        coils_write(fp_pwm_seek(&pwm, &plans[0], 0, &to_next));
+        pwm_countdown = to_next;
+        pwm_tick_pos = 0;
+        pwm_period_ticks = plans[0].period;
+        pwm_ticks = plans[0].ticks;
+        pwm_ended = fp_pwm_ended(&plans[0], 0);
+    }
     uart_init();
     /* one idle delimiter: ends a frame a reset may have cut short on the line, so the
      * host's decoder does not glue it to our first frame (spec.md section 2, idle fill) */
     static const uint8_t idle = 0;
     uart_send(0, &idle, 1);
-    timer_init();
     adc_init();
     fp_debounce_init(&debounce, read_di());
     wdt_enable(WDTO_120MS);
@@ -443,16 +911,20 @@ int main(void) {
     for (;;) {
         wake = 0;
         wdt_reset();
-        uint8_t worked = 0, frame_done = 0;
+        uint8_t worked = 0;
         uint64_t t0 = 0;
         uint32_t t;
-        rx_decode(&t0, &worked);
-        frame_done = frames_handled; /* here, or in the sleep loop below */
-        frames_handled = 0;
-        if (frame_done && dev.next_sample_us != seen_next_sample) { /* a HELLO */
-            seen_next_sample = dev.next_sample_us;
-            ATOMIC_BLOCK(ATOMIC_RESTORESTATE) { t = ticks; }
-            sample_tick = sample_tick_after(t, t0, &dev);
+        rx_decode(); /* (a frame the interrupt decoded is handled here) */
+        if (frames_handled) {
+            frames_handled = 0;
+            t0 = now_us();
+            worked = 1;
+            if (dev.next_sample_us != seen_next_sample) { /* a HELLO */
+                seen_next_sample = dev.next_sample_us;
+                scan_for = 0xFFFFFFFFUL; /* sample 0 of the new session gets its own scan */
+                ATOMIC_BLOCK(ATOMIC_RESTORESTATE) { t = ticks; }
+                sample_tick = sample_tick_after(t, t0, &dev);
+            }
         }
         if (rx_lost) {
             uint8_t lost;
@@ -466,7 +938,7 @@ int main(void) {
         if (t != last_tick) {
             last_tick = t;
             if ((uint32_t)(t - last_ms_tick) >= TICKS_PER_MS) {
-                uint64_t now = now_us();
+                uint64_t now = core_now();
                 if (!worked) {
                     t0 = now;
                     worked = 1;
@@ -477,13 +949,14 @@ int main(void) {
                     di = fp_debounce_update(&debounce, read_di(), dev.config.debounce_ms);
                 } while ((uint32_t)(t - last_ms_tick) >= TICKS_PER_MS);
             }
-            if (!adc_busy && scan_for != sample_tick &&
+            if (!adc_busy && scan_for != dev.sample_seq &&
                 (int32_t)(t - (sample_tick - SCAN_TICKS)) >= 0) {
-                scan_for = sample_tick;
+                scan_for = dev.sample_seq; /* one scan per sample (however its tick moves) */
                 adc_start_scan();
             }
             if ((int32_t)(t - sample_tick) >= 0) {
-                uint64_t now = now_us();
+                job_finish(); /* (the previous sample's frame, if still being encoded) */
+                uint64_t now = core_now();
                 if (!worked) {
                     t0 = now;
                     worked = 1;
@@ -496,7 +969,9 @@ int main(void) {
                             adc[i] = adc_val[i];
                         }
                     }
-                    fp_device_sample(&dev, now, adc, di);
+                    if (fp_device_sample_take(&dev, now, adc, di, &job_smp)) {
+                        job_start(); /* built and encoded below, a step at a time */
+                    }
                     GPIOR0 = 0;
                 }
                 seen_next_sample = dev.next_sample_us;
@@ -506,12 +981,15 @@ int main(void) {
                 }
             }
         }
+        while (job_phase) { /* the sample's frame, a step at a time (the receive interrupt
+                             * decodes and moves pins meanwhile) */
+            rx_decode();
+            job_step();
+        }
         if (worked) {
-            if (dev.outputs_gen != seen_gen || dev.config.pwm_period_ms != seen_period) {
-                seen_gen = dev.outputs_gen;
-                seen_period = dev.config.pwm_period_ms;
-                pwm_load(&dev.outputs, seen_period);
-            }
+            rx_decode();
+            pwm_request(&dev); /* (the watchdog may have made the outputs safe) */
+            pwm_apply();
             uint32_t dt = (uint32_t)(now_us() - t0);
             if (dt > worst) {
                 worst = dt;
@@ -522,7 +1000,7 @@ int main(void) {
             /* the next tick with work: a millisecond, an A/D scan to start, a sample */
             uint32_t at = last_ms_tick + TICKS_PER_MS;
             uint32_t scan_at = sample_tick - SCAN_TICKS;
-            if (!adc_busy && scan_for != sample_tick && (int32_t)(scan_at - at) < 0) {
+            if (!adc_busy && scan_for != dev.sample_seq && (int32_t)(scan_at - at) < 0) {
                 at = scan_at;
             }
             if ((int32_t)(sample_tick - at) < 0) {
@@ -535,24 +1013,15 @@ int main(void) {
                 }
             }
         }
-        /* sleep until a tick with work or a whole frame; a byte is decoded as it arrives
-         * (and a frame handled at its delimiter) without leaving this loop; the other
+        /* sleep until a tick with work or a decoded frame (the receive interrupt decodes
+         * each byte as it arrives, and moves a command's pins at its delimiter); the other
          * interrupts (A/D, UART transmit) go straight back to sleep.  `sei; sleep` is
-         * atomic: no byte and no wake-up is missed. */
+         * atomic: no wake-up is missed. */
         for (;;) {
             cli();
-            if (wake) {
+            if (wake || fast_pending || rx_tail != rx_head) {
                 sei();
                 break;
-            }
-            if (rx_tail != rx_head) {
-                sei();
-                uint64_t t;
-                uint8_t have_t = 0;
-                if (rx_decode(&t, &have_t)) {
-                    break; /* a frame was handled: its replies and bookkeeping next */
-                }
-                continue;
             }
             sei();
             sleep_cpu();

@@ -541,6 +541,32 @@ static void test_the_incremental_decoder_agrees_with_the_block_decoder(void) {
     CHECK(frames > 20000 && good > 5000, "only %ld frames, %ld good", frames, good);
 }
 
+/* Packing a sample's compact frame straight from it equals fp_compact_of + fp_encode. */
+static void test_the_direct_compact_packer_equals_the_generic_one(void) {
+    for (uint32_t r = 0; r < 500; r++) {
+        fp_state_t s;
+        memset(&s, 0, sizeof s);
+        s.t_us = ((uint64_t)xorshift() << 20) ^ xorshift();
+        s.cmd_t_us = s.t_us - (xorshift() % 3u == 0 ? xorshift() : xorshift() % 70000u);
+        s.sample_seq = xorshift();
+        for (int i = 0; i < 16; i++) {
+            s.adc[i] = (uint16_t)(xorshift() & 1023u);
+        }
+        s.di = (uint16_t)(xorshift() & 0xFFFu);
+        s.cmd_seq = (uint16_t)xorshift();
+        s.state = (uint8_t)(xorshift() & 3u);
+        s.flags = (uint8_t)(xorshift() & 0x3Fu);
+        uint8_t safe = (uint8_t)(xorshift() & 1u);
+        uint16_t digest = (uint16_t)xorshift();
+        fp_msg_t m;
+        fp_compact_of(&s, safe, digest, &m.compact);
+        uint8_t a[FP_MTU], b[FP_MTU];
+        uint8_t na = fp_encode_body(FP_STATE_COMPACT, 3, (uint16_t)r, &m, a);
+        uint8_t nb = fp_encode_compact_body(&s, safe, digest, 3, (uint16_t)r, b);
+        CHECK(na == nb && memcmp(a, b, na) == 0, "round %u differs", r);
+    }
+}
+
 static void test_a_compact_state_packs_ten_bit_channels_and_the_flag_word(void) {
     fp_msg_t m;
     memset(&m, 0, sizeof m);
@@ -581,6 +607,7 @@ int main(void) {
     RUN(test_random_bytes_never_crash_and_the_stream_resynchronises);
     RUN(test_the_incremental_decoder_agrees_with_the_block_decoder);
     RUN(test_a_compact_state_packs_ten_bit_channels_and_the_flag_word);
+    RUN(test_the_direct_compact_packer_equals_the_generic_one);
     printf("codec: %d passed, %d failed\n", tl_passed, tl_failed);
     return tl_failed ? 1 : 0;
 }

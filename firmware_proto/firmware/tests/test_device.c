@@ -612,8 +612,9 @@ static void test_pwm_duty_is_the_on_fraction_and_coils_never_both_on(void) {
     }
     v.duty[15] = 100;
     v.duty[4] = v.duty[7]; /* two channels switching off at the same tick */
+    fp_pwm_plan_t plan; /* one plan re-planned at every period: its duty table follows */
+    memset(&plan, 0, sizeof plan);
     for (uint16_t period = 1; period <= 201; period += 20) {
-        fp_pwm_plan_t plan;
         fp_pwm_plan(&plan, &v, period);
         ticker_t tk;
         ticker_start(&tk, &plan);
@@ -642,6 +643,9 @@ static void test_pwm_change_applies_at_once_keeping_the_phase(void) {
     v.mode[0] = FP_EXTEND;
     v.duty[0] = 50;
     fp_pwm_plan_t a, b, c;
+    memset(&a, 0, sizeof a);
+    memset(&b, 0, sizeof b);
+    memset(&c, 0, sizeof c);
     fp_pwm_plan(&a, &v, 20);
     ticker_t tk;
     ticker_start(&tk, &a);
@@ -661,6 +665,56 @@ static void test_pwm_change_applies_at_once_keeping_the_phase(void) {
         CHECK(ticker_step(&tk) == 0, "off until the period ends (%d)", t);
     }
     CHECK(ticker_step(&tk) == FP_PWM_CONTRACT(0), "on again at the next period");
+}
+
+/* The pins a command's raw valve block gives at once (fp_pwm_mask_block at the tick's
+ * fp_pwm_ended) are exactly what its plan gives at that position; a bad block none. */
+static void test_the_immediate_mask_of_a_command_equals_its_plan(void) {
+    uint32_t rng = 0x2468ACE1u;
+    fp_pwm_plan_t plan;
+    memset(&plan, 0, sizeof plan);
+    for (int round = 0; round < 3000; round++) {
+        rng ^= rng << 13;
+        rng ^= rng >> 17;
+        rng ^= rng << 5;
+        uint16_t period = (uint16_t)(1u + rng % 400u);
+        fp_valves_t v;
+        uint8_t block[20];
+        uint32_t modes = 0;
+        for (int ch = 0; ch < 16; ch++) {
+            rng = rng * 1103515245u + 12345u;
+            v.mode[ch] = (uint8_t)((rng >> 16) % 3u);
+            v.duty[ch] = (uint8_t)((rng >> 8) % 4u == 0 ? 100 : (rng >> 20) % 101u);
+            modes |= (uint32_t)v.mode[ch] << (2 * ch);
+            block[4 + ch] = v.duty[ch];
+        }
+        memcpy(block, &modes, 4); /* little-endian host */
+        fp_pwm_plan(&plan, &v, period);
+        uint16_t pos = (uint16_t)((rng >> 4) % period);
+        fp_pwm_t pwm;
+        uint16_t to_next;
+        uint32_t want = fp_pwm_seek(&pwm, &plan, pos, &to_next);
+        uint8_t ended = fp_pwm_ended(&plan, pos);
+        uint32_t got = 0;
+        CHECK(fp_pwm_mask_block(block, ended, &got) && got == want,
+              "round %d period %u pos %u: mask 0x%08x, plan 0x%08x", round, period, pos, got,
+              want);
+        /* the tick's running `ended`: from 0 at the period start, up by the duties whose
+         * on-ticks equal the position */
+        uint8_t e = fp_pwm_ended(&plan, 0);
+        for (uint16_t q = 1; q <= pos; q++) {
+            while (e < 99u && plan.ticks[e + 1u] <= q) {
+                e++;
+            }
+        }
+        CHECK(e == ended, "round %d: running ended %u, searched %u", round, e, ended);
+    }
+    uint8_t bad[20] = {0x03, 0, 0, 0};
+    uint32_t m = 0x12345678u;
+    CHECK(!fp_pwm_mask_block(bad, 0, &m) && m == 0x12345678u, "a mode of 3 moves nothing");
+    memset(bad, 0, sizeof bad);
+    bad[4 + 7] = 101;
+    CHECK(!fp_pwm_mask_block(bad, 0, &m) && m == 0x12345678u, "a duty of 101 moves nothing");
 }
 
 static void test_debounce_needs_consecutive_samples(void) {
@@ -696,6 +750,7 @@ int main(void) {
     RUN(test_a_full_transmit_buffer_drops_states_counted_never_a_command);
     RUN(test_pwm_duty_is_the_on_fraction_and_coils_never_both_on);
     RUN(test_pwm_change_applies_at_once_keeping_the_phase);
+    RUN(test_the_immediate_mask_of_a_command_equals_its_plan);
     RUN(test_debounce_needs_consecutive_samples);
     printf("device: %d passed, %d failed\n", tl_passed, tl_failed);
     return tl_failed ? 1 : 0;
