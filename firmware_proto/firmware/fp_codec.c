@@ -112,25 +112,23 @@ uint32_t fp_crc32c(const uint8_t *data, size_t n, uint32_t crc) {
 #endif
 
 size_t fp_cobs_encode(const uint8_t *in, size_t n, uint8_t *out) {
-    size_t code_at = 0, o = 1;
+    /* pointers, one branch a byte: the AVR encodes every frame it sends with this */
+    uint8_t *code_at = out, *o = out + 1;
     uint8_t code = 1;
-    for (size_t i = 0; i < n; i++) {
-        uint8_t b = in[i];
-        if (b == 0) {
-            out[code_at] = code;
-            code_at = o++;
-            code = 1;
-        } else {
-            out[o++] = b;
-            if (++code == 0xFF) {
-                out[code_at] = code;
-                code_at = o++;
-                code = 1;
+    while (n--) {
+        uint8_t b = *in++;
+        if (b) {
+            *o++ = b;
+            if (++code != 0xFF) {
+                continue; /* the block goes on */
             }
         }
+        *code_at = code; /* a zero, or 254 bytes: the block ends (a new one begins) */
+        code_at = o++;
+        code = 1;
     }
-    out[code_at] = code;
-    return o;
+    *code_at = code;
+    return (size_t)(o - out);
 }
 
 int fp_cobs_decode(const uint8_t *in, size_t n, uint8_t *out, size_t cap) {

@@ -28,6 +28,7 @@ static struct {
     uint8_t flip;
     uint32_t rng;
     uint64_t states, full, compact, bytes, lost, cmds, pings, errors;
+    int caps_max;
     int have_seq8;
     uint8_t last_seq8;
 } H;
@@ -57,7 +58,7 @@ int host_init(const char *spec, uint64_t cycles_per_us) {
     H.cpu = cycles_per_us;
     H.rng = 0x1234567u;
     fp_decoder_init(&H.dec);
-    if (H.minor < 0 || H.minor > 1 || H.rate < 1 || H.seconds <= 0) {
+    if (H.minor < 0 || H.minor > 1 || H.rate < 0 || H.seconds <= 0) {
         fprintf(stderr, "fp_simavr: bad --host spec %s\n", spec);
         return -1;
     }
@@ -110,6 +111,10 @@ void host_device_byte(uint8_t b, uint64_t end) {
     uint64_t soon = end + 100u * H.cpu;
     if (f.type == FP_CAPS && H.phase == 1) {
         fp_config_t *c = &m.config;
+        if (H.rate == 0) { /* rate=0: the most the device says it carries (CAPS) */
+            H.rate = f.msg.caps.max_rate_hz;
+        }
+        H.caps_max = f.msg.caps.max_rate_hz;
         c->rate_hz = (uint16_t)H.rate;
         c->t1_stale_ms = (uint16_t)H.t1;
         c->t2_watchdog_ms = (uint16_t)H.t2;
@@ -213,9 +218,9 @@ int host_done(uint64_t cycle) {
 void host_report(FILE *f) {
     double s = H.seconds;
     fprintf(f,
-            "host minor=%d rate=%d seconds=%.3f states=%llu full=%llu compact=%llu lost=%llu "
+            "host minor=%d caps_max_rate=%d rate=%d seconds=%.3f states=%llu full=%llu compact=%llu lost=%llu "
             "bytes=%llu cmds=%llu pongs=%llu errors=%llu scans_per_s=%.2f bytes_per_state=%.2f\n",
-            H.minor, H.rate, s, (unsigned long long)H.states, (unsigned long long)H.full,
+            H.minor, H.caps_max, H.rate, s, (unsigned long long)H.states, (unsigned long long)H.full,
             (unsigned long long)H.compact, (unsigned long long)H.lost,
             (unsigned long long)H.bytes, (unsigned long long)H.cmds,
             (unsigned long long)H.pings, (unsigned long long)H.errors, (double)H.states / s,

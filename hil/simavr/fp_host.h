@@ -7,7 +7,8 @@
  * so that each moves every coil pin at once (the timing records the first pin moving).
  * No pty and no wall clock: the measurement is the same on any machine, every run.
  *
- * SPEC: key=value pairs separated by commas: minor (1), session (9), rate (200), t1 (20),
+ * SPEC: key=value pairs separated by commas: minor (1), session (9), rate (200; 0: the
+ * CAPS max_rate_hz), t1 (20),
  * t2 (100) (ms), answer_us (300; -1: do not answer), cmd_every_us (0: none), ping_ms (0:
  * none), warmup_ms (100), seconds (2).  Everything in AVR time.
  */
