@@ -223,6 +223,7 @@ static uint64_t cmd_end;            /* last byte of a command not yet seen at th
 static uint64_t rx_in, rx_taken;    /* bytes put on the line, receive interrupts started */
 static uint64_t cmd_byte;           /* byte number of that command's last byte */
 static uint64_t cmd_isr;            /* cycle its receive interrupt started (0: not yet) */
+static uint64_t last_rxc, cmd_rxc;  /* the last receive-complete; that of its last byte */
 static uint8_t cmd_sec;             /* the firmware section running when that interrupt came */
 static uint64_t ping_end[8];        /* last bytes of PINGs not yet answered, in order */
 static unsigned ping_n;
@@ -248,6 +249,7 @@ static void timing_in(uint8_t b) {
         cmd_end = line_free;
         cmd_byte = rx_in;
         cmd_isr = 0;
+        cmd_rxc = 0;
         cmd_sec = 0xFF;
     } else if (f.type == FP_PING && ping_n < 8) {
         ping_end[ping_n++] = line_free;
@@ -272,17 +274,29 @@ static void timing_rx_isr(struct avr_irq_t *irq, uint32_t value, void *param) {
     if (value) {
         if (++rx_taken == cmd_byte) {
             cmd_isr = avr->cycle;
+            cmd_rxc = last_rxc; /* (the next byte's comes only after this one is read) */
             cmd_sec = sec_cur;
         }
+    }
+}
+
+/* The UART raised receive-complete (simavr delivers a byte one byte time after the
+ * previous one was read from UDR, so its bytes fall behind the line's pace a little). */
+static void timing_rxc(struct avr_irq_t *irq, uint32_t value, void *param) {
+    (void)irq;
+    (void)param;
+    if (value) {
+        last_rxc = avr->cycle;
     }
 }
 
 /* A coil pin changed at `cycle`. */
 static void timing_pins(uint64_t cycle) {
     if (cmd_end && cycle >= cmd_end) {
-        fprintf(timing, "cmd %llu %llu %lld %u\n", (unsigned long long)cmd_end,
+        fprintf(timing, "cmd %llu %llu %lld %u %lld\n", (unsigned long long)cmd_end,
                 (unsigned long long)(cycle - cmd_end),
-                cmd_isr ? (long long)(cmd_isr - cmd_end) : -1LL, cmd_sec);
+                cmd_isr ? (long long)(cmd_isr - cmd_end) : -1LL, cmd_sec,
+                cmd_rxc ? (long long)(cycle - cmd_rxc) : -1LL);
         cmd_end = 0;
     }
 }
@@ -772,7 +786,10 @@ int main(int argc, char **argv) {
     }
     if (timing) {
         avr_irq_t *running = avr_get_interrupt_irq(avr, 25); /* USART0_RX */
-        if (running) avr_irq_register_notify(running + AVR_INT_IRQ_RUNNING, timing_rx_isr, NULL);
+        if (running) {
+            avr_irq_register_notify(running + AVR_INT_IRQ_RUNNING, timing_rx_isr, NULL);
+            avr_irq_register_notify(running + AVR_INT_IRQ_PENDING, timing_rxc, NULL);
+        }
     }
     if (!use_stock && pty_open() < 0) return 1;
     uart_connect();

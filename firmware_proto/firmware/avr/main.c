@@ -61,29 +61,38 @@ static volatile uint16_t tx_head, tx_tail;
 static volatile uint8_t wake; /* set by the interrupts the main loop must act on */
 
 static fp_decoder_t rxd;              /* the received frame being decoded */
-static volatile uint8_t dec_busy;     /* the main loop is decoding (rxd) */
+static volatile uint8_t dec_busy;     /* the main loop handles the frame in rxd */
 static volatile uint8_t rx_oversize;  /* frames dropped past the MTU (framing errors) */
-static volatile uint8_t fast_running; /* rx_isr_decode is running (interrupts on) */
+static volatile uint8_t fast_running; /* rx_isr_decode is running (it drains the ring) */
 static volatile uint8_t fast_pending; /* it decoded a frame the main loop has to handle */
+static volatile uint8_t ro_pending;   /* a read-only request copied out for the main loop */
 void rx_isr_decode(void) __attribute__((used, externally_visible)); /* (called from asm) */
 
-/* Decode each received byte as it arrives, hand-written.  Unless the main loop holds the
- * decoder: a byte inside a COBS block (most of them) is stored in the frame and folded
- * into its CRC-32C right here (~100 cycles of the 160 a byte takes at 1 Mbaud); any
- * other byte (a code byte, the delimiter) goes through the ring to rx_isr_decode (the
- * registers a C function may clobber saved too), which at a delimiter moves a valid
- * command's pins at once, whatever the main loop is busy with.  While the main loop holds
- * the decoder, bytes wait in the ring for it. */
+/* Decode each received byte as it arrives, hand-written.  A code or data byte, when the
+ * ring is empty and no frame waits in rxd, is decoded right here (stored in the frame,
+ * folded into its CRC-32C: ~130 cycles of the 176 a byte takes at 1 Mbaud in simavr).
+ * Any other byte goes through the ring: a delimiter, or a byte behind others, is decoded
+ * by rx_isr_decode (the registers a C function may clobber saved too), which at a
+ * delimiter moves a valid command's pins at once, whatever the main loop is busy with;
+ * while a frame waits in rxd (fast_pending, dec_busy) bytes wait in the ring.  Every
+ * decoding step, here or in C, runs with interrupts off, so a step never interrupts
+ * another: a byte arriving between two steps of the C loop is decoded here if the ring
+ * is empty (if the C loop decoded those too, at ~170 cycles a byte with the interrupt's
+ * own, it could fall into step with the line and lag to the end of the frame).
+ * On the way out it also gives the transmitter its next byte if the data register is
+ * empty: while a command streams in, the receive interrupt (the higher priority) is due
+ * again ~40 cycles after it returns, and simavr services a pending interrupt only a few
+ * instructions after a return, so the UDRE interrupt alone could wait several bytes. */
 ISR(USART0_RX_vect, ISR_NAKED) {
     __asm__ __volatile__(
-        "push r24\n\t"
-        "in r24, __SREG__\n\t"
-        "push r24\n\t"
+        "push r24\n\t" /* the byte first (simavr clocks the next one from this read) */
         "push r25\n\t"
+        "lds r25, %[ucsra]\n\t" /* (its status before the byte) */
+        "lds r24, %[udr]\n\t"
+        "push r30\n\t"
+        "in r30, __SREG__\n\t"
         "push r30\n\t"
         "push r31\n\t"
-        "lds r25, %[ucsra]\n\t"
-        "lds r24, %[udr]\n\t"
         "sbrs r25, %[dor]\n\t"
         "rjmp 1f\n\t"
         "lds r25, %[lost]\n\t" /* the UART itself lost a byte */
@@ -93,8 +102,6 @@ ISR(USART0_RX_vect, ISR_NAKED) {
         /* the quick case: nobody else decodes, nothing waits in the ring, not a delimiter:
          * a code byte or a data byte, as fp_decoder_step handles them */
         "lds r30, %[dbusy]\n\t"
-        "lds r31, %[running]\n\t"
-        "or r30, r31\n\t"
         "lds r31, %[pending]\n\t"
         "or r30, r31\n\t"
         "breq .+2\n\t"
@@ -229,16 +236,38 @@ ISR(USART0_RX_vect, ISR_NAKED) {
         "lds r25, %[lost]\n\t" /* ring full */
         "inc r25\n\t"
         "sts %[lost], r25\n"
-        "3:\n\t"
+        "3:\n\t" /* and the transmitter's next byte, if it can take one (see below) */
+        "lds r25, %[ucsra]\n\t"
+        "sbrs r25, %[udre]\n\t"
+        "rjmp 9f\n\t"
+        "lds r30, %[ttail]\n\t"
+        "lds r31, %[ttail]+1\n\t"
+        "lds r24, %[thead]\n\t"
+        "lds r25, %[thead]+1\n\t"
+        "cp r30, r24\n\t"
+        "cpc r31, r25\n\t"
+        "breq 9f\n\t"
+        "movw r24, r30\n\t"
+        "subi r30, lo8(-(%[tbuf]))\n\t"
+        "sbci r31, hi8(-(%[tbuf]))\n\t"
+        "ld r30, Z\n\t"
+        "sts %[udr], r30\n\t"
+        "adiw r24, 1\n\t"
+        "andi r25, %[hmask]\n\t"
+        "sts %[ttail]+1, r25\n\t"
+        "sts %[ttail], r24\n"
+        "9:\n\t"
         "pop r31\n\t"
         "pop r30\n\t"
+        "out __SREG__, r30\n\t"
+        "pop r30\n\t"
         "pop r25\n\t"
-        "pop r24\n\t"
-        "out __SREG__, r24\n\t"
         "pop r24\n\t"
         "reti\n\t"
         :
         : [ucsra] "n"(_SFR_MEM_ADDR(UCSR0A)), [udr] "n"(_SFR_MEM_ADDR(UDR0)),
+          [udre] "n"(UDRE0), [ttail] "i"(&tx_tail), [thead] "i"(&tx_head), [tbuf] "i"(tx_buf),
+          [hmask] "n"((TX_SIZE - 1u) >> 8),
           [dor] "n"(DOR0), [lost] "i"(&rx_lost), [head] "i"(&rx_head), [tail] "i"(&rx_tail),
           [buf] "i"(rx_buf), [dbusy] "i"(&dec_busy), [running] "i"(&fast_running),
           [pending] "i"(&fast_pending), [dstate] "i"(&rxd.state), [dleft] "i"(&rxd.left),
@@ -248,8 +277,10 @@ ISR(USART0_RX_vect, ISR_NAKED) {
           [dzero] "i"(&rxd.zero), [oversize] "i"(&rx_oversize));
 }
 
-/* One byte per UDRE interrupt (every 10 us at 1 Mbaud while sending), hand-written: it
- * saves 4 registers where the compiler's version saves 8 (45 of these per STATE). */
+/* One byte per UDRE interrupt (every 11 us at 1 Mbaud while sending), hand-written: it
+ * saves 4 registers where the compiler's version saves 8 (45 of these per STATE).  If the
+ * data register is not empty (simavr: the receive interrupt sent a byte since this one
+ * was raised), it leaves the byte for the next one. */
 ISR(USART0_UDRE_vect, ISR_NAKED) {
     __asm__ __volatile__(
         "push r24\n\t"
@@ -258,6 +289,9 @@ ISR(USART0_UDRE_vect, ISR_NAKED) {
         "push r25\n\t"
         "push r30\n\t"
         "push r31\n\t"
+        "lds r24, %[ucsra]\n\t" /* (simavr: a byte the receive interrupt sent meanwhile) */
+        "sbrs r24, %[udre]\n\t"
+        "rjmp 2f\n\t"
         "lds r30, %[tail]\n\t"
         "lds r31, %[tail]+1\n\t"
         "lds r24, %[head]\n\t"
@@ -290,6 +324,7 @@ ISR(USART0_UDRE_vect, ISR_NAKED) {
         :
         : [tail] "i"(&tx_tail), [head] "i"(&tx_head), [buf] "i"(tx_buf),
           [udr] "n"(_SFR_MEM_ADDR(UDR0)), [ucsrb] "n"(_SFR_MEM_ADDR(UCSR0B)),
+          [ucsra] "n"(_SFR_MEM_ADDR(UCSR0A)), [udre] "n"(UDRE0),
           [mask] "n"(0xFF & ~(1 << UDRIE0)), [hmask] "n"((TX_SIZE - 1u) >> 8));
 }
 
@@ -314,6 +349,9 @@ static uint32_t job_crc;
 static uint16_t job_head; /* where the job writes (published to tx_head block by block) */
 static uint16_t digest, digest_gen;
 static uint8_t digest_valid;
+static uint8_t reply_buf[FP_MAX_ENCODED]; /* a reply waiting for the job (uart_send) */
+static uint8_t reply_len;
+static void ring_put(const uint8_t *frame, uint8_t len);
 
 static void job_start(void) {
     job_phase = job_smp.type == FP_STATE_COMPACT ? JOB_DIGEST : JOB_PACK;
@@ -378,6 +416,10 @@ static void job_step(void) {
         tx_head = h;
         UCSR0B |= _BV(UDRIE0);
     }
+    if (reply_len) { /* the reply that came while this STATE was being encoded */
+        ring_put(reply_buf, reply_len);
+        reply_len = 0;
+    }
 }
 
 static void job_finish(void) {
@@ -386,12 +428,8 @@ static void job_finish(void) {
     }
 }
 
-/* Queue a whole frame, or nothing if it does not fit: never wait (the core counts it). */
-static uint8_t uart_send(void *ctx, const uint8_t *frame, uint8_t len) {
-    job_finish(); /* a reply goes after the STATE being encoded */
-    if (len > uart_room(ctx)) {
-        return 0;
-    }
+/* Copy a frame into the ring behind tx_head and publish it (room checked by the caller). */
+static void ring_put(const uint8_t *frame, uint8_t len) {
     uint16_t h = tx_head;
     uint8_t *buf = (uint8_t *)tx_buf; /* only the UDRE interrupt reads it, behind tx_head */
     while (len--) {
@@ -402,6 +440,24 @@ static uint8_t uart_send(void *ctx, const uint8_t *frame, uint8_t len) {
         tx_head = h;
         UCSR0B |= _BV(UDRIE0);
     }
+}
+
+/* Queue a whole frame, or nothing if it does not fit: never wait (the core counts it).  A
+ * reply goes after the STATE being encoded (its seq is the later one): it waits in
+ * reply_buf for the job's last step, so that the frame handled next (a command behind a
+ * PING, say) does not wait for the job too; a second reply meanwhile finishes the job. */
+static uint8_t uart_send(void *ctx, const uint8_t *frame, uint8_t len) {
+    if (job_phase != JOB_IDLE && !reply_len &&
+        (uint16_t)len + FP_MAX_ENCODED <= uart_room(ctx)) {
+        memcpy(reply_buf, frame, len);
+        reply_len = len;
+        return 1;
+    }
+    job_finish();
+    if (len > uart_room(ctx)) {
+        return 0;
+    }
+    ring_put(frame, len);
     return 1;
 }
 
@@ -702,18 +758,33 @@ static fp_debounce_t debounce;
 static uint8_t frames_handled; /* since the main loop last looked */
 static fp_status_t fast_st;       /* the frame rx_isr_decode decoded (pending) */
 static uint64_t fast_t0;          /* and the device time its pins moved at */
+/* A PING, GET_COUNTERS or GET_STATE changes nothing a command's checks read, so
+ * rx_isr_decode copies it out (ro_pending) and decodes on: a command right behind it has
+ * its pins moved at its own delimiter, not after the main loop answered the request. */
+static uint8_t ro_body[FP_HEADER_SIZE + 8u + FP_CRC_SIZE];
+static uint8_t ro_len;
+static uint64_t ro_t0;
+
+static uint8_t is_read_only(uint8_t type, uint8_t len) {
+    return (type == FP_PING || type == FP_GET_COUNTERS || type == FP_GET_STATE) &&
+           len <= sizeof ro_body;
+}
 
 /* The frame in rxd ended with status st at device time t0 (its pins moved already if it
  * is a valid CMD): the core applies it for good and asks for its PWM plan (made when the
  * main loop calls pwm_apply: the next command never waits for a plan).  Only the main
  * loop calls this, while the receive interrupt does not decode (a frame is pending, or
  * the main loop holds the decoder), so the interrupt never reads the core meanwhile. */
-static void rx_handle(fp_status_t st, uint64_t t0) {
+static void rx_handle_body(fp_status_t st, const uint8_t *body, uint8_t len, uint64_t t0) {
     GPIOR0 = 2;
-    fp_device_rx_frame(&dev, st, rxd.body, rxd.len, t0);
+    fp_device_rx_frame(&dev, st, body, len, t0);
     pwm_request(&dev);
     GPIOR0 = 0;
     frames_handled = 1;
+}
+
+static void rx_handle(fp_status_t st, uint64_t t0) {
+    rx_handle_body(st, rxd.body, rxd.len, t0);
 }
 
 /* The command path: the moment a frame's delimiter is decoded, a valid CMD's pins move
@@ -729,45 +800,48 @@ static void __attribute__((noinline)) rx_ended(fp_status_t st, uint64_t t0) {
     }
 }
 
-/* Decode what the interrupt left in the ring (bytes that came while a frame was pending
- * or the main loop decoded): inline, to outpace the line and let go. */
-static inline __attribute__((always_inline)) void rx_drain(void) {
-    while (rx_tail != rx_head) {
-        uint8_t b = rx_buf[rx_tail];
-        rx_tail = (uint8_t)(rx_tail + 1u);
-        fp_status_t st = fp_decoder_step(&rxd, b);
-        if (st == FP_ST_PENDING) {
-            continue;
-        }
-        if (st == FP_ST_OVERSIZE) { /* reported mid-frame; the rest is skipped */
-            dev.counters.framing_errors++;
-            continue;
-        }
-        uint64_t t0 = now_us();
-        rx_ended(st, t0);
-        rx_handle(st, t0);
-    }
-}
-
+/* The main loop decodes what the interrupt left in the ring while a frame waited: a step
+ * at a time with interrupts off (a step never interrupts the interrupt's own), the frames
+ * it ends handled with interrupts on (dec_busy: the interrupt only queues meanwhile). */
 static void rx_backlog(void) {
     for (;;) {
         cli();
-        if (rx_tail == rx_head || fast_pending) {
+        if (rx_tail == rx_head || fast_pending || ro_pending) {
             sei();
-            return;
+            return; /* (the frames before come first: the main loop comes back) */
         }
-        dec_busy = 1;
+        uint8_t b = rx_buf[rx_tail];
+        rx_tail = (uint8_t)(rx_tail + 1u);
+        fp_status_t st = fp_decoder_step(&rxd, b); /* interrupts off: see rx_isr_decode */
+        if (st == FP_ST_PENDING) {
+            sei();
+            continue;
+        }
+        if (st == FP_ST_OVERSIZE) { /* reported mid-frame; the rest is skipped */
+            sei();
+            dev.counters.framing_errors++;
+            continue;
+        }
+        dec_busy = 1; /* rxd holds a frame: the interrupt only queues bytes meanwhile */
+        uint64_t t0 = now_us();
         sei();
-        rx_drain();
-        dec_busy = 0; /* (a byte that came after the last look is seen next round) */
+        rx_ended(st, t0);
+        rx_handle(st, t0);
+        dec_busy = 0;
     }
 }
 
-/* The frame the receive interrupt decoded (and whose pins it moved), handled at its own
- * time, then whatever waited behind it. */
+/* The frames the receive interrupt decoded (and whose pins it moved), handled in order at
+ * their own times (a read-only request copied out came first), then whatever waited. */
 static void handle_pending(void) {
-    rx_handle(fast_st, fast_t0);
-    fast_pending = 0; /* (the interrupt decodes again from here) */
+    if (ro_pending) {
+        rx_handle_body(FP_ST_OK, ro_body, ro_len, ro_t0);
+        ro_pending = 0;
+    }
+    if (fast_pending) {
+        rx_handle(fast_st, fast_t0);
+        fast_pending = 0; /* (the interrupt decodes again from here) */
+    }
     rx_backlog();
 }
 
@@ -777,7 +851,7 @@ static void handle_pending(void) {
 static uint64_t core_now(void) {
     for (;;) {
         cli();
-        if (!fast_pending) {
+        if (!fast_pending && !ro_pending) {
             uint64_t t = now_us(); /* (keeps interrupts off: ATOMIC_RESTORESTATE) */
             sei();
             return t;
@@ -787,46 +861,56 @@ static uint64_t core_now(void) {
     }
 }
 
-/* Called by the receive interrupt (interrupts on, fast_running set) at the end of a
- * frame: move a valid CMD's pins and leave the frame to the main loop (fast_pending). */
+/* Called by rx_isr_decode (interrupts on, fast_pending set) at the end of a frame: move a
+ * valid CMD's pins and leave the frame to the main loop. */
 static void __attribute__((noinline)) rx_isr_frame(fp_status_t st) {
     uint64_t t0 = now_us();
     rx_ended(st, t0);
     fast_st = st;
     fast_t0 = t0;
-    fast_pending = 1;
-    wake = 1;
+    wake = 1; /* (fast_pending is set: the main loop runs only after this returns) */
 }
 
-/* Called by the receive interrupt with interrupts off, when nobody decodes: decode what
- * was received, with interrupts on (a byte arriving meanwhile only joins the ring), and at
- * the end of a frame move a valid CMD's pins and leave the frame to the main loop. */
+/* Called by the receive interrupt with interrupts off, when no frame waits and no other
+ * rx_isr_decode runs: decode what is in the ring, a step at a time with interrupts off
+ * (on between steps), and at the end of a frame move a valid CMD's pins (interrupts on:
+ * a byte arriving meanwhile joins the ring) and leave the frame to the main loop. */
 void rx_isr_decode(void) {
     fast_running = 1;
-    sei();
     for (;;) {
-        while (rx_tail != rx_head) {
-            uint8_t b = rx_buf[rx_tail];
-            rx_tail = (uint8_t)(rx_tail + 1u);
-            fp_status_t st = fp_decoder_step(&rxd, b);
-            if (st == FP_ST_PENDING) {
-                continue;
-            }
-            if (st == FP_ST_OVERSIZE) {
-                rx_oversize++;
-                continue;
-            }
-            rx_isr_frame(st);
-            cli();
-            fast_running = 0;
-            return; /* the frame in rxd is handled before another byte is decoded */
-        }
-        cli();
         if (rx_tail == rx_head) {
             fast_running = 0;
             return;
         }
+        uint8_t b = rx_buf[rx_tail];
+        rx_tail = (uint8_t)(rx_tail + 1u);
+        fp_status_t st = fp_decoder_step(&rxd, b);
+        if (st == FP_ST_PENDING || st == FP_ST_OVERSIZE) {
+            if (st == FP_ST_OVERSIZE) {
+                rx_oversize++;
+            }
+            sei(); /* between two steps: the interrupts (this one's next byte too) */
+            __asm__ __volatile__("nop");
+            cli();
+            continue;
+        }
+        if (st == FP_ST_OK && !ro_pending && is_read_only(rxd.body[1], rxd.len)) {
+            ro_pending = 1; /* (only this function writes ro_body; rxd waits in DONE for its
+                             * next step, so neither interrupt path touches it meanwhile) */
+            sei();
+            memcpy(ro_body, (const uint8_t *)rxd.body, rxd.len);
+            ro_len = rxd.len;
+            ro_t0 = now_us();
+            wake = 1;
+            cli();
+            continue;
+        }
+        fast_pending = 1; /* before interrupts are on: rxd is the frame's until handled */
         sei();
+        rx_isr_frame(st);
+        cli();
+        fast_running = 0;
+        return; /* the frame in rxd is handled before another byte is decoded */
     }
 }
 
@@ -834,16 +918,13 @@ void rx_isr_decode(void) {
 static void rx_decode_work(void);
 
 static inline __attribute__((always_inline)) void rx_decode(void) {
-    if (fast_pending || rx_tail != rx_head || rx_oversize || plan_want) {
+    if (fast_pending || ro_pending || rx_tail != rx_head || rx_oversize || plan_want) {
         rx_decode_work();
     }
 }
 
 static void __attribute__((noinline)) rx_decode_work(void) {
-    if (fast_pending) {
-        handle_pending();
-    }
-    rx_backlog();
+    handle_pending(); /* (and the backlog) */
     if (rx_oversize) {
         uint8_t n;
         ATOMIC_BLOCK(ATOMIC_RESTORESTATE) {
@@ -1019,7 +1100,7 @@ int main(void) {
          * atomic: no wake-up is missed. */
         for (;;) {
             cli();
-            if (wake || fast_pending || rx_tail != rx_head) {
+            if (wake || fast_pending || ro_pending || rx_tail != rx_head) {
                 sei();
                 break;
             }
@@ -1027,7 +1108,7 @@ int main(void) {
             sleep_cpu();
             /* a window for pending interrupts before the next cli (simavr services
              * them two instructions after sei; the real part after one) */
-            __asm__ __volatile__("nop\n\tnop");
+            __asm__ __volatile__("nop\n\tnop\n\tnop\n\tnop");
         }
     }
 }
