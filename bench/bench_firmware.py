@@ -67,7 +67,8 @@ class HostRun:
 
     stats: dict[str, float]
     host: dict[str, float]
-    cmd_us: list[float]
+    cmd_us: list[float]  #: from the command's last byte on the line (the line modelled)
+    cmd_rxc_us: list[float]  #: from the UART's receive-complete of that byte
     ping_us: list[float]
 
     @property
@@ -93,9 +94,11 @@ def host_run(elf: Path, spec: str) -> HostRun:
     out = proc.stdout.splitlines()
     stats = _kv(next(s for s in out if s.startswith("stats ")))
     host = _kv(next(s for s in out if s.startswith("host ")))
-    cmd = [int(ln.split()[2]) / CYC_PER_US for ln in lines if ln.startswith("cmd ")]
+    cmd_lines = [ln.split() for ln in lines if ln.startswith("cmd ")]
+    cmd = [int(f[2]) / CYC_PER_US for f in cmd_lines]
+    rxc = [int(f[5]) / CYC_PER_US for f in cmd_lines if len(f) > 5 and int(f[5]) >= 0]
     ping = [int(ln.split()[2]) / CYC_PER_US for ln in lines if ln.startswith("ping ")]
-    return HostRun(stats, host, cmd, ping)
+    return HostRun(stats, host, cmd, rxc, ping)
 
 
 def _make(*targets: str, build: Path | None = None, extra: str = "", baud: int | None = None,
@@ -156,9 +159,14 @@ PING200 = "rate=200,answer_us=300,ping_ms=10"
 
 
 def latency_line(label: str, r: HostRun) -> str:
-    return (f"   {label:44s} p50 {pct(r.cmd_us, 0.5):7.1f} us  p99 {pct(r.cmd_us, 0.99):7.1f} us"
+    line = (f"   {label:44s} p50 {pct(r.cmd_us, 0.5):7.1f} us  p99 {pct(r.cmd_us, 0.99):7.1f} us"
             f"  max {max(r.cmd_us):7.1f} us  ({len(r.cmd_us)} commands, load "
             f"{r.load * 100:4.1f} %)")
+    if r.cmd_rxc_us:
+        line += (f"\n   {'':44s} p50 {pct(r.cmd_rxc_us, 0.5):7.1f} us  p99 "
+                 f"{pct(r.cmd_rxc_us, 0.99):7.1f} us  max {max(r.cmd_rxc_us):7.1f} us  "
+                 "(from the UART's receive-complete)")
+    return line
 
 
 def bench_latency(elf: Path, secs: int, minor: int, who: str) -> dict[str, HostRun]:
@@ -177,7 +185,7 @@ def bench_ping(elf: Path, secs: int, minor: int, who: str) -> HostRun:
     wire = 21 * 11  # the PING's 21 bytes (with the host's leading delimiter) on the line
     rtt = [p + wire for p in r.ping_us]
     print(f"   {who}, PING round trip streaming 200 Hz     p50 {pct(rtt, 0.5) / 1e3:5.2f} ms  "
-          f"p99 {pct(rtt, 0.99) / 1e3:5.2f} ms  ({len(rtt)} PINGs; command p99 "
+          f"p99 {pct(rtt, 0.99) / 1e3:5.2f} ms  ({len(rtt)} PINGs, one every 10 ms; command p99 "
           f"{pct(r.cmd_us, 0.99):.0f} us meanwhile, load {r.load * 100:4.1f} %)")
     return r
 
@@ -246,7 +254,10 @@ def main() -> None:
         elves = build_variants(tmp)
         before = None if args.no_before else build_before(tmp)
         fw = elves[1_000_000]
-        print("2. last command byte -> first coil pin, 1 Mbaud, simulated time:")
+        print("2. last command byte -> first coil pin, 1 Mbaud, simulated time; first line from\n"
+              "   the byte's end on the line (an ideal line: conservative, it includes simavr's\n"
+              "   receive pacing, which clocks each byte from the read of the one before), second\n"
+              "   line from the receive-complete of that byte in simavr's UART:")
         now = bench_latency(fw, secs, 1, "now   ")
         was = bench_latency(before, secs, 0, "before") if before else None
         print(f"   issue 16 (its harness): before p50/p99 {ISSUE_BEFORE['idle_p50']}/"

@@ -27,7 +27,7 @@ HEADERS:= fp_codec.h fp_device.h fp_pwm.h fp_debounce.h fp_hal.h
 
 # -flto: the command path crosses the core, the codec and the PWM scheduler (their
 # small functions are inlined into the receive interrupt's path)
-AVR_CFLAGS := -mmcu=$(MCU) -DF_CPU=$(F_CPU) -DFP_BAUD=$(BAUD)UL -DFP_CRC_IN_RAM -Os -flto -std=gnu11 \
+AVR_CFLAGS := -mmcu=$(MCU) -DF_CPU=$(F_CPU) -DFP_BAUD=$(BAUD)UL -Os -flto -std=gnu11 \
               $(WARN) -ffunction-sections -fdata-sections -fshort-enums $(EXTRA_CFLAGS)
 AVR_LDFLAGS:= -mmcu=$(MCU) -Wl,--gc-sections -Wl,-Map=$(BUILD)/firmware.map
 

@@ -206,17 +206,18 @@ typedef struct {
 
 /* CRC-32C; pass 0 to start, a previous result to continue. */
 uint32_t fp_crc32c(const uint8_t *data, size_t n, uint32_t crc);
-/* Build the lookup tables (the AVR keeps them in RAM); fp_crc32c does it when needed,
- * fp_decoder_init too: call it before pushing bytes from an interrupt. */
+/* Nothing to do any more (the tables are in flash); kept for callers. */
 void fp_crc_init(void);
 
 /* One table step of the CRC-32C register (no initial or final inversion). */
-#if defined(__AVR__) && defined(FP_CRC_IN_RAM)
-extern uint8_t fp_crc_planes[4][256];
+#if defined(__AVR__)
+extern const uint8_t fp_crc_planes[4][256] FP_ROM;
 static inline __attribute__((always_inline)) uint32_t fp_crc_step(uint32_t c, uint8_t b) {
     uint8_t i = (uint8_t)((uint8_t)c ^ b);
-    uint32_t t = ((uint32_t)fp_crc_planes[3][i] << 24) | ((uint32_t)fp_crc_planes[2][i] << 16) |
-                 ((uint32_t)fp_crc_planes[1][i] << 8) | fp_crc_planes[0][i];
+    uint32_t t = ((uint32_t)pgm_read_byte(&fp_crc_planes[3][i]) << 24) |
+                 ((uint32_t)pgm_read_byte(&fp_crc_planes[2][i]) << 16) |
+                 ((uint32_t)pgm_read_byte(&fp_crc_planes[1][i]) << 8) |
+                 pgm_read_byte(&fp_crc_planes[0][i]);
     return t ^ (c >> 8);
 }
 #else

@@ -283,7 +283,7 @@ static uint8_t cmd_valid(const fp_device_t *dev, uint16_t seq) {
 }
 
 const uint8_t *fp_device_cmd_block(const fp_device_t *dev, const uint8_t *body, uint8_t len,
-                                   uint64_t now_us) {
+                                   uint32_t now_us_lo) {
     if (len != FP_HEADER_SIZE + 24u + FP_CRC_SIZE || body[0] != FP_FRAME_VERSION ||
         body[1] != FP_CMD) {
         return 0;
@@ -292,7 +292,7 @@ const uint8_t *fp_device_cmd_block(const fp_device_t *dev, const uint8_t *body, 
     uint16_t seq = (uint16_t)(body[4] | ((uint16_t)body[5] << 8));
     /* what fp_device_poll(now_us) then cmd_valid would say: ARMED or STALE survive the
      * watchdog while the last valid CMD is younger than T2 (T1 < T2 only makes STALE) */
-    uint32_t age = (uint32_t)now_us - (uint32_t)dev->last_valid_us;
+    uint32_t age = now_us_lo - (uint32_t)dev->last_valid_us;
     if (dev->session == 0 || session != dev->session || age >= dev->t2_us ||
         !cmd_valid(dev, seq)) {
         return 0;

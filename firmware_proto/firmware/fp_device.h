@@ -88,6 +88,8 @@ void fp_device_rx_frame(fp_device_t *dev, fp_status_t status, const uint8_t *bod
 
 /* Is this frame (a body with a good CRC) a CMD that fp_device_rx_frame will apply at
  * device time now_us, provided its valve block is valid (no mode 3, no duty above 100)?
+ * It takes the low 32 bits of now_us only (T2 is at most 65.5 s: the age fits), which a
+ * shell can read in an interrupt without the 64-bit clock.
  * Returns that raw valve block (modes u32 LE, duty u8[16]) or NULL.  A shell may drive
  * its pins from it at once (fp_pwm_mask_block checks the block), before handing the frame
  * to fp_device_rx_frame at the same now_us, which applies it for good (state, cmd_seq,
@@ -95,7 +97,7 @@ void fp_device_rx_frame(fp_device_t *dev, fp_status_t status, const uint8_t *bod
  * it decides as the watchdog would at now_us (valid while the last valid CMD is younger
  * than T2), so an interrupt may call it while the main loop is outside the core. */
 const uint8_t *fp_device_cmd_block(const fp_device_t *dev, const uint8_t *body, uint8_t len,
-                                   uint64_t now_us);
+                                   uint32_t now_us_lo);
 
 /* Let time pass: the T1/T2 watchdog. Call at least once per millisecond. */
 void fp_device_poll(fp_device_t *dev, uint64_t now_us);

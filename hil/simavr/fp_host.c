@@ -27,7 +27,7 @@ static struct {
     fp_decoder_t dec;
     uint8_t flip;
     uint32_t rng;
-    uint64_t states, full, compact, bytes, lost, cmds, pings, errors;
+    uint64_t states, full, compact, bytes, lost, cmds, pings, errors, late, not_armed;
     int caps_max;
     int have_seq8;
     uint8_t last_seq8;
@@ -146,6 +146,10 @@ void host_device_byte(uint8_t b, uint64_t end) {
             H.states++;
             H.full += f.type == FP_STATE;
             H.compact += f.type == FP_STATE_COMPACT;
+            uint8_t flags = f.type == FP_STATE ? f.msg.state.flags : f.msg.compact.flags;
+            uint8_t state = f.type == FP_STATE ? f.msg.state.state : f.msg.compact.state;
+            H.late += (flags & FP_F_LATE) != 0;
+            H.not_armed += state != FP_ARMED;
             if (H.have_seq8) {
                 H.lost += (uint8_t)((uint8_t)seq - H.last_seq8 - 1u);
             }
@@ -219,11 +223,13 @@ void host_report(FILE *f) {
     double s = H.seconds;
     fprintf(f,
             "host minor=%d caps_max_rate=%d rate=%d seconds=%.3f states=%llu full=%llu compact=%llu lost=%llu "
-            "bytes=%llu cmds=%llu pongs=%llu errors=%llu scans_per_s=%.2f bytes_per_state=%.2f\n",
+            "bytes=%llu cmds=%llu pongs=%llu errors=%llu late=%llu not_armed=%llu scans_per_s=%.2f "
+            "bytes_per_state=%.2f\n",
             H.minor, H.caps_max, H.rate, s, (unsigned long long)H.states, (unsigned long long)H.full,
             (unsigned long long)H.compact, (unsigned long long)H.lost,
             (unsigned long long)H.bytes, (unsigned long long)H.cmds,
-            (unsigned long long)H.pings, (unsigned long long)H.errors, (double)H.states / s,
+            (unsigned long long)H.pings, (unsigned long long)H.errors,
+            (unsigned long long)H.late, (unsigned long long)H.not_armed, (double)H.states / s,
             H.states ? (double)H.bytes / (double)H.states : 0.0);
     fflush(f);
 }

@@ -169,19 +169,19 @@ ISR(USART0_RX_vect, ISR_NAKED) {
         "lds r19, %[dcrc]+1\n\t"
         "lds r20, %[dcrc]+2\n\t"
         "lds r21, %[dcrc]+3\n\t"
-        "eor r24, r18\n\t" /* the table index; the planes are 256-aligned */
+        "eor r24, r18\n\t" /* the table index; the planes are 256-aligned, in flash */
         "mov r30, r24\n\t"
         "ldi r31, hi8(%[planes])\n\t"
-        "ld r18, Z\n\t"
+        "lpm r18, Z\n\t"
         "eor r18, r19\n\t"
         "inc r31\n\t"
-        "ld r19, Z\n\t"
+        "lpm r19, Z\n\t"
         "eor r19, r20\n\t"
         "inc r31\n\t"
-        "ld r20, Z\n\t"
+        "lpm r20, Z\n\t"
         "eor r20, r21\n\t"
         "inc r31\n\t"
-        "ld r21, Z\n\t"
+        "lpm r21, Z\n\t"
         "sts %[dcrc], r18\n\t"
         "sts %[dcrc]+1, r19\n\t"
         "sts %[dcrc]+2, r20\n\t"
@@ -573,6 +573,37 @@ static uint64_t now_us(void) {
     return r.v;
 }
 
+/* The low 32 bits of now_us() without its 64-bit work (the command path: ~40 cycles where
+ * now_us takes ~170), and the whole time from them (widen_us).  Both read the clock base
+ * that only now_us moves, in the main loop with interrupts off: an interrupt calling both
+ * sees the same base. */
+static uint32_t now_us_lo(void) {
+    uint32_t t;
+    uint8_t count;
+    ATOMIC_BLOCK(ATOMIC_RESTORESTATE) {
+        t = ticks;
+        count = TCNT2;
+        if (TIFR2 & _BV(OCF2A)) { /* wrapped, ISR not run yet (as in now_us) */
+            count = TCNT2;
+            t++;
+        }
+    }
+    uint32_t d = t - clk_base_ticks;
+    uint32_t off = d < 256u ? (uint16_t)((uint16_t)d * TICK_US) : d * TICK_US;
+    return clk_base_lo + off + (uint16_t)(count << 1);
+}
+
+static uint64_t widen_us(uint32_t lo) {
+    union {
+        uint64_t v;
+        uint32_t half[2];
+    } r;
+    uint32_t off = lo - clk_base_lo;
+    r.half[0] = lo;
+    r.half[1] = clk_base_hi + (lo < off); /* (a carry out of the low half) */
+    return r.v;
+}
+
 /* The pins of a valid CMD the moment it arrived (pwm_fast): the tick interrupt's edges
  * are held until its plan is installed (pwm_apply, right after the core applied it). */
 static volatile uint8_t pwm_frozen;
@@ -792,7 +823,7 @@ static void rx_handle(fp_status_t st, uint64_t t0) {
  * reads the core: the receive interrupt calls this while the main loop may be polling
  * the watchdog or taking a sample (neither changes what it reads, but the state byte,
  * whose change it foresees: it decides as the watchdog at t0 would). */
-static void __attribute__((noinline)) rx_ended(fp_status_t st, uint64_t t0) {
+static void __attribute__((noinline)) rx_ended(fp_status_t st, uint32_t t0) {
     const uint8_t *block =
         st == FP_ST_OK ? fp_device_cmd_block(&dev, rxd.body, rxd.len, t0) : 0;
     if (block) {
@@ -825,7 +856,7 @@ static void rx_backlog(void) {
         dec_busy = 1; /* rxd holds a frame: the interrupt only queues bytes meanwhile */
         uint64_t t0 = now_us();
         sei();
-        rx_ended(st, t0);
+        rx_ended(st, (uint32_t)t0);
         rx_handle(st, t0);
         dec_busy = 0;
     }
@@ -864,10 +895,10 @@ static uint64_t core_now(void) {
 /* Called by rx_isr_decode (interrupts on, fast_pending set) at the end of a frame: move a
  * valid CMD's pins and leave the frame to the main loop. */
 static void __attribute__((noinline)) rx_isr_frame(fp_status_t st) {
-    uint64_t t0 = now_us();
+    uint32_t t0 = now_us_lo();
     rx_ended(st, t0);
     fast_st = st;
-    fast_t0 = t0;
+    fast_t0 = widen_us(t0);
     wake = 1; /* (fast_pending is set: the main loop runs only after this returns) */
 }
 
@@ -900,7 +931,7 @@ void rx_isr_decode(void) {
             sei();
             memcpy(ro_body, (const uint8_t *)rxd.body, rxd.len);
             ro_len = rxd.len;
-            ro_t0 = now_us();
+            ro_t0 = widen_us(now_us_lo());
             wake = 1;
             cli();
             continue;

@@ -729,6 +729,86 @@ static void test_debounce_needs_consecutive_samples(void) {
     CHECK(fp_debounce_update(&d, 0xF000, 0) == 0, "only 12 bits");
 }
 
+/* The command path's check (fp_device_cmd_block, then fp_pwm_mask_block on its block, as
+ * the AVR's receive interrupt does before the core sees the frame) says "actuate now"
+ * exactly when the core then applies the CMD (fp_device_rx_frame at the same time): over
+ * random sessions, states, watchdog ages, seqs and valve blocks.  A "yes" the core would
+ * refuse would move the pins for a command that must not actuate. */
+static uint32_t rng = 0x2545F491u;
+static uint32_t rnd(uint32_t n) {
+    rng ^= rng << 13;
+    rng ^= rng >> 17;
+    rng ^= rng << 5;
+    return rng % n;
+}
+
+static void test_the_fast_command_check_agrees_with_the_core(void) {
+    boot();
+    int checked = 0, applied_n = 0, refused_n = 0, bad = 0;
+    uint16_t session = 5;
+    for (int step = 0; step < 20000 && !bad; step++) {
+        uint32_t what = rnd(100);
+        fp_msg_t m;
+        memset(&m, 0, sizeof m);
+        if (what < 3) {
+            session = (uint16_t)(1 + rnd(3));
+            send_hello_v(1, (uint8_t)rnd(2), session,
+                         host_seq & 1 ? FP_SCHEMA_HASH_1_1 : FP_SCHEMA_HASH_1_0);
+            /* (a hash that is not the minor's is refused: the session stays as it was) */
+        } else if (what < 6) {
+            m.config.rate_hz = 100;
+            m.config.t1_stale_ms = (uint16_t)(5 + rnd(20));
+            m.config.t2_watchdog_ms = (uint16_t)(m.config.t1_stale_ms + 1 + rnd(40));
+            m.config.pwm_period_ms = 20;
+            m.config.debounce_ms = 5;
+            send_msg(FP_CONFIG, session, &m);
+        } else if (what < 12) {
+            send_empty(FP_ARM, session);
+        } else if (what < 14) {
+            send_empty(FP_DISARM, session);
+        } else if (what < 15) {
+            send_empty(FP_ESTOP, session);
+        } else if (what < 40) {
+            run_for_us(100u * (1u + rnd(what < 20 ? 400 : 30)));
+        } else {
+            uint16_t sess = rnd(8) ? session : (uint16_t)(1 + rnd(4));
+            uint16_t seq = rnd(6) ? host_seq : (uint16_t)(host_seq - 1u - rnd(3));
+            for (int i = 0; i < 16; i++) {
+                m.cmd.valves.mode[i] = (uint8_t)(rnd(40) ? rnd(3) : 3);
+                m.cmd.valves.duty[i] = (uint8_t)(rnd(40) ? rnd(101) : 101 + rnd(100));
+            }
+            uint8_t body[FP_MTU];
+            uint8_t n = fp_encode_body(FP_CMD, sess, seq, &m, body);
+            uint32_t crc = fp_crc32c(body, n, 0);
+            for (int i = 0; i < 4; i++) {
+                body[n++] = (uint8_t)(crc >> (8 * i));
+            }
+            host_seq++;
+            /* between two steps of the shell, or after a long one (the main loop has not
+             * polled the watchdog since, and the receive interrupt does not wait for it) */
+            now += rnd(3) ? rnd(50) : rnd(60000);
+            const uint8_t *block = fp_device_cmd_block(&dev, body, n, (uint32_t)now);
+            uint32_t mask;
+            int fast = block && fp_pwm_mask_block(block, 0, &mask);
+            uint16_t before_seq = dev.cmd_seq;
+            uint64_t before_t = dev.cmd_t_us;
+            fp_device_rx_frame(&dev, FP_ST_OK, body, n, now);
+            int applied = dev.state == FP_ARMED && dev.cmd_seq == seq && dev.cmd_t_us == now &&
+                          (dev.cmd_seq != before_seq || dev.cmd_t_us != before_t);
+            checked++;
+            applied_n += applied;
+            refused_n += !applied;
+            if (fast != applied) {
+                bad = 1;
+                CHECK(0, "step %d: fast path says %d, the core %s the CMD (state %d, seq %u)",
+                      step, fast, applied ? "applied" : "refused", dev.state, seq);
+            }
+        }
+    }
+    CHECK(checked > 5000 && applied_n > 500 && refused_n > 500,
+          "a useful mix: %d checked, %d applied, %d refused", checked, applied_n, refused_n);
+}
+
 int main(void) {
     RUN(test_device_boots_safe_without_session_and_streams_nothing);
     RUN(test_messages_before_hello_get_no_session_except_ping_and_estop);
@@ -752,6 +832,7 @@ int main(void) {
     RUN(test_pwm_change_applies_at_once_keeping_the_phase);
     RUN(test_the_immediate_mask_of_a_command_equals_its_plan);
     RUN(test_debounce_needs_consecutive_samples);
+    RUN(test_the_fast_command_check_agrees_with_the_core);
     printf("device: %d passed, %d failed\n", tl_passed, tl_failed);
     return tl_failed ? 1 : 0;
 }
