@@ -22,12 +22,16 @@ PWM_PERIOD_MS = 20  #: the firmware's PWM period: the stub sees the coil drive a
 
 @realtime
 @pytest.mark.skipif(bool(tools_missing()), reason=f"needs {', '.join(tools_missing())}")
-def test_the_firmware_in_simavr_walks_the_stub_forward_about_as_far_as_in_process() -> None:
+@pytest.mark.parametrize(("minor", "duration"), [(1, 15.0), (0, 8.0)],
+                         ids=["1.1-compact", "1.0-full"])
+def test_the_firmware_in_simavr_walks_the_stub_forward_about_as_far_as_in_process(
+    minor: int, duration: float
+) -> None:
     robot = load_robot()
     model = RobotModel(robot, "flat", seed=1)
-    duration = 15.0
     with SimavrBoard(plant=model, drive_window_ms=PWM_PERIOD_MS) as board:
         link = SerialLink.open(board.url, baudrate=1_000_000)
+        link.proto_minor = minor  # 1.1 (the default) streams STATE_COMPACT, 1.0 full STATE
         try:
             runner = GatewayRunner(link, Controller(robot), None,
                                    RunnerConfig(duration_s=duration,
@@ -35,8 +39,12 @@ def test_the_firmware_in_simavr_walks_the_stub_forward_about_as_far_as_in_proces
             summary = runner.run()
         finally:
             link.close()
-    note = f"{summary.to_dict()}, walked {model.distance_m:.2f} m, falls {model.falls}"
+    expanded = link.states.counters
+    note = (f"{summary.to_dict()}, walked {model.distance_m:.2f} m, falls {model.falls}, "
+            f"{expanded}")
     assert summary.answered > 0.6 * duration * robot.tick_hz, note
+    # every compact sample was turned into a verified State (none dropped unverifiable)
+    assert expanded.dropped == 0 and (expanded.expanded > 0) == (minor == 1), note
     assert model.distance_m > 0.2, note  # it walks ...
     in_process = run("flat", duration_s=model.t_us / 1e6, seed=1)
     # ... with no more controller steps than in process.  Late commands (the firmware's
