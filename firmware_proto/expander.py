@@ -11,7 +11,9 @@ digest.  Everything downstream (controller, recorder, replay) keeps seeing ``Sta
 A compact sample it cannot vouch for is never turned into a ``State``: it is dropped
 and counted in :class:`ExpanderCounters` (``unanchored``, ``unknown_cmd``,
 ``digest_mismatch``), and :meth:`StateExpander.take_request` says when to ask the
-device for a full STATE (GET_STATE) to start again from.
+device for a full STATE (GET_STATE) to start again from.  A compact sample of no session
+the host knows (before its CAPS, or of another session: what an earlier host's session
+left in the port) is not the host's to vouch for: it is counted as ``foreign``.
 
 Sans-I/O and stdlib only: live, :class:`gateway.link.SerialLink` calls :meth:`~StateExpander.
 sent` for every frame it sends and :meth:`~StateExpander.expand` on what it receives;
@@ -55,10 +57,12 @@ class ExpanderCounters:
     unknown_cmd: int = 0  #: dropped: ``cmd_seq`` (or its time) is none the host can vouch for
     digest_mismatch: int = 0  #: dropped: the outputs the host expected are not those driven
     requests: int = 0  #: times a full STATE was asked for (GET_STATE)
+    foreign: int = 0  #: not expanded: of no session this host knows (before its CAPS)
 
     @property
     def dropped(self) -> int:
-        """Compact samples not turned into a State (every one of them counted once)."""
+        """Compact samples of the host's session not turned into a State (each counted
+        once; ``foreign`` ones are not the host's and not in this sum)."""
         return self.unanchored + self.unknown_cmd + self.digest_mismatch
 
 
@@ -86,6 +90,7 @@ class StateExpander:
     _configs: OrderedDict[int, tuple[Valve, ...]] = field(default_factory=OrderedDict)
     _safe: tuple[tuple[Valve, ...], int] = (_DEFAULT_SAFE, valve_digest(_DEFAULT_SAFE))
     _anchor: _Anchor | None = None
+    _session: int | None = None  # from CAPS, or from a full STATE if no CAPS came first
     _cmd_time: tuple[int, int] | None = None  # (cmd_seq, cmd_t_us) last seen exactly
     _want_full: bool = False
     _since_request: int | None = None
@@ -122,6 +127,7 @@ class StateExpander:
                 self._full(f, msg)
             elif isinstance(msg, Caps):
                 self._new_session()
+                self._session = f.session
             elif isinstance(msg, Ack) and msg.ref_type == MsgType.CONFIG:
                 safe = self._configs.pop(msg.ref_seq, None)
                 if safe is not None and msg.status == 0:
@@ -160,6 +166,10 @@ class StateExpander:
         self._since_request = None
 
     def _full(self, f: Frame, st: State) -> None:
+        if self._session is None:  # (a recording that starts after its CAPS)
+            self._session = f.session
+        elif f.session != self._session:
+            return  # another session's: passed on as it is, no anchor of ours
         self.counters.full += 1
         self._anchor = _Anchor(f.session, f.seq, st.sample_seq, st.t_us)
         self._cmd_time = (st.cmd_seq, st.cmd_t_us)
@@ -174,6 +184,9 @@ class StateExpander:
         self._want_full = True
 
     def _expand(self, f: Frame, c: StateCompact) -> State | None:
+        if f.session != self._session:
+            self.counters.foreign += 1
+            return None
         if self._since_request is not None:
             self._since_request += 1
             if self._since_request > REQUEST_PATIENCE:

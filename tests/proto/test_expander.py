@@ -135,8 +135,23 @@ def test_without_a_full_state_or_across_a_long_gap_a_compact_state_is_unanchored
     assert exp.expand([dev.frame(StateCompact.of(state(3, 16000), True))]) == []
     assert exp.counters.unanchored == 2
     other = Frame(SESSION + 1, dev.seq, StateCompact.of(state(4, 21000), True))
-    assert exp.expand([other]) == []  # another session's sample
-    assert exp.counters.unanchored == 3
+    assert exp.expand([other]) == []  # another session's sample: not ours to vouch for
+    assert (exp.counters.unanchored, exp.counters.foreign) == (2, 1)
+
+
+def test_samples_before_the_hosts_caps_are_foreign_and_ask_for_nothing() -> None:
+    exp, dev = StateExpander(), Device()
+    # what an earlier host's session left in the port, before this host's CAPS
+    assert exp.expand([dev.frame(StateCompact.of(state(7, 36000), True))]) == []
+    assert (exp.counters.foreign, exp.counters.dropped) == (1, 0)
+    assert not exp.take_request()
+    exp.expand([dev.frame(CAPS)])
+    leftover = Frame(SESSION + 3, 999, state(9, 41000))  # another session's full STATE
+    assert [f.msg for f in exp.expand([leftover])] == [leftover.msg]  # passed on as it is
+    assert exp.counters.full == 0
+    exp.expand([dev.frame(state(0, 1000))])
+    s = state(1, 6000)
+    assert [f.msg for f in exp.expand([dev.frame(StateCompact.of(s, True))])] == [s]
 
 
 def test_a_new_session_forgets_the_old_sessions_commands() -> None:
