@@ -15,7 +15,8 @@ machine, every run:
    the line; no host software in it);
 4. fresh 16-channel scans per second and bytes on the wire per scan at 57600, 115200 and
    1 000 000 baud, at the rate CAPS reports for each (protocol 1.1: STATE_COMPACT; 1.0:
-   full STATE), the host answering every sample;
+   full STATE), the host answering every sample (scans/s: the rate of the samples received,
+   by the device's own clock, when none is lost or dropped, which each line shows);
 5. main-loop load (busy cycles / cycles) in each of those runs;
 6. the same for the firmware as it was before issue 16 (built from git, protocol 1.0),
    so that "before" and "after" come from one harness;
@@ -200,7 +201,7 @@ def bench_scans(elves: dict[int, Path], secs: int, minors: tuple[int, ...],
             kind = "STATE_COMPACT" if minor else "full STATE   "
             cap = int(h["caps_max_rate"])
             print(f"   {who} {baud:>7d} baud, 1.{minor} {kind}: CAPS max {cap:3d} Hz"
-                  f" -> {h['scans_per_s']:6.1f} fresh scans/s, {h['bytes_per_state']:5.1f} B/scan,"
+                  f" -> {h['device_hz']:6.1f} fresh scans/s, {h['bytes_per_state']:5.1f} B/scan,"
                   f" lost {int(h['lost'])}, dropped {int(st['tx_dropped'])}, load "
                   f"{r.load * 100:4.1f} %")
             out[baud, minor] = r
@@ -283,7 +284,7 @@ def main() -> None:
         print(f"   issue 16, ours before: {ISSUE_BEFORE['scans_57600']} / "
               f"{ISSUE_BEFORE['scans_115200']} / {ISSUE_BEFORE['scans_1000000']} scans/s, "
               f"{ISSUE_BEFORE['bytes_per_scan']} B/scan")
-        best = {b: scans[b, 1].host["scans_per_s"] for b in (57600, 115200, 1_000_000)}
+        best = {b: scans[b, 1].host["device_hz"] for b in (57600, 115200, 1_000_000)}
         beats = all(best[b] >= FIRMATA[f"scans_{b}"] for b in best)
         per_byte = scans[57600, 1].host["bytes_per_state"] < FIRMATA["bytes_per_scan"]
         print(f"   => at least Firmata's scans/s at every baud: {'yes' if beats else 'NO'}; "

@@ -31,6 +31,8 @@ static struct {
     int caps_max;
     int have_seq8;
     uint8_t last_seq8;
+    uint32_t last_t24;         /* device time of the last sample (low 24 bits) */
+    uint64_t t_first, t_last;  /* device time of the first and last, unwrapped */
 } H;
 
 static long kv(const char *spec, const char *key, long dflt) {
@@ -150,9 +152,15 @@ void host_device_byte(uint8_t b, uint64_t end) {
             uint8_t state = f.type == FP_STATE ? f.msg.state.state : f.msg.compact.state;
             H.late += (flags & FP_F_LATE) != 0;
             H.not_armed += state != FP_ARMED;
+            uint32_t t24 = f.type == FP_STATE ? (uint32_t)(f.msg.state.t_us & 0xFFFFFFu)
+                                               : f.msg.compact.t_us24;
             if (H.have_seq8) {
                 H.lost += (uint8_t)((uint8_t)seq - H.last_seq8 - 1u);
+                H.t_last += (t24 - H.last_t24) & 0xFFFFFFu; /* (samples < 16.7 s apart) */
+            } else {
+                H.t_first = H.t_last = t24;
             }
+            H.last_t24 = t24;
             H.have_seq8 = 1;
             H.last_seq8 = (uint8_t)seq;
         }
@@ -224,12 +232,14 @@ void host_report(FILE *f) {
     fprintf(f,
             "host minor=%d caps_max_rate=%d rate=%d seconds=%.3f states=%llu full=%llu compact=%llu lost=%llu "
             "bytes=%llu cmds=%llu pongs=%llu errors=%llu late=%llu not_armed=%llu scans_per_s=%.2f "
-            "bytes_per_state=%.2f\n",
+            "device_hz=%.2f bytes_per_state=%.2f\n",
             H.minor, H.caps_max, H.rate, s, (unsigned long long)H.states, (unsigned long long)H.full,
             (unsigned long long)H.compact, (unsigned long long)H.lost,
             (unsigned long long)H.bytes, (unsigned long long)H.cmds,
             (unsigned long long)H.pings, (unsigned long long)H.errors,
             (unsigned long long)H.late, (unsigned long long)H.not_armed, (double)H.states / s,
+            H.t_last > H.t_first ? (double)(H.states - 1) * 1e6 / (double)(H.t_last - H.t_first)
+                                 : 0.0,
             H.states ? (double)H.bytes / (double)H.states : 0.0);
     fflush(f);
 }

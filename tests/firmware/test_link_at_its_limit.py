@@ -90,6 +90,7 @@ def test_at_the_caps_rate_every_sample_arrives_and_every_command_moves_the_coils
     assert h["caps_max_rate"] == limit and h["rate"] == limit
     # (counted by when they end on the line: the first ones wait behind the ACKs)
     assert abs(h["states"] - limit) <= 2, f"{h['states']} samples in 1 s at {limit} Hz"
+    assert abs(h["device_hz"] - limit) < 0.01 * limit  # by the device's clock
     assert h["lost"] == 0, "a sample is missing (sample_seq gap)"
     assert st["tx_dropped"] == 0, "a STATE was dropped for want of transmit room"
     assert h["errors"] == 0 and h["not_armed"] == 0
