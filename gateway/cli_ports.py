@@ -200,7 +200,7 @@ def probe(url: str, timeout: float, baudrate: int = 1_000_000) -> ProbeResult:
                 frame, _ = link.wait_for(pong, min(0.25, max(0.0, deadline - time.monotonic())))
             except LinkError as exc:
                 return ProbeResult(url, "error", f"cannot read: {exc}")
-            received = sum(len(c) for c in link.rx_log)
+            received = sum(len(c) for _, c in link.rx_log)
             if frame is not None:
                 h1 = time.monotonic_ns() // 1000
                 assert isinstance(frame.msg, Pong)

@@ -344,6 +344,9 @@ def _print_summary(s: RunSummary, controller: Any) -> None:
               f" {s.segments} connections in one log")
     if s.foreign_frames:
         print(f"  ignored {s.foreign_frames} frames of another session")
+    if s.compact_dropped:
+        print(f"  {s.compact_dropped} compact STATEs could not be verified against the commands"
+              f" sent (left out, a full STATE asked for); {s.compact_expanded} were")
     print(f"  command latency at the device: p50 {_us(s.latency_us_p50)},"
           f" p99 {_us(s.latency_us_p99)}; host receive->send p50 {_us(s.host_us_p50)},"
           f" p99 {_us(s.host_us_p99)}")

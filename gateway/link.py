@@ -19,7 +19,8 @@ from typing import Any
 import serial
 
 from firmware_proto import Frame, FrameDecoder, encode
-from firmware_proto.messages import Message
+from firmware_proto.expander import StateExpander
+from firmware_proto.messages import PROTO_MINOR, GetState, Message
 from gateway.exceptions import LinkBusyError, LinkClosedError, LinkError, SessionStopped
 
 DEFAULT_BAUD = 1_000_000
@@ -82,12 +83,16 @@ class SerialLink:
         self.session = 0
         self.tx_seq = 0
         self.bytes_tx = 0
-        self.rx_log: list[bytes] | None = None  #: set to a list to keep every raw chunk read
-        self.tx_log: list[bytes] | None = None  #: set to a list to keep every frame written
+        #: set to a list to keep every raw chunk read, as ``(time.monotonic_ns(), bytes)``
+        self.rx_log: list[tuple[int, bytes]] | None = None
+        #: set to a list to keep every frame written, as ``(time.monotonic_ns(), bytes)``
+        self.tx_log: list[tuple[int, bytes]] | None = None
         #: checked while waiting for an answer; True ends the wait with SessionStopped
         self.should_abort: Callable[[], bool] | None = None
         self._send_lock = threading.Lock()  # an e-stop may come from the operator's thread
         self._pending: list[Frame] = []
+        self.proto_minor = PROTO_MINOR  #: the version HELLO asks for (1: compact STATE, 0: full)
+        self.states = StateExpander()  #: turns STATE_COMPACT (1.1) into State; see its counters
 
     @classmethod
     def open(cls, url: str, baudrate: int = DEFAULT_BAUD, timeout: float = 0.05, *,
@@ -101,17 +106,19 @@ class SerialLink:
         """
         with self._send_lock:
             seq = self.tx_seq
+            sess = self.session if session is None else session
             # A leading delimiter flushes whatever line noise the receiver holds, so that
             # noise can cost at most itself, never the next frame (spec.md 2).
-            frame = b"\x00" + encode(msg, self.session if session is None else session, seq)
+            frame = b"\x00" + encode(msg, sess, seq)
             self.tx_seq = (seq + 1) & 0xFFFF
+            self.states.sent(Frame(sess, seq, msg))
             try:
                 self.port.write(frame)
             except (serial.SerialException, OSError, ValueError) as exc:
                 raise LinkClosedError(f"{self.url}: write failed: {exc}") from exc
             self.bytes_tx += len(frame)
             if self.tx_log is not None:
-                self.tx_log.append(frame)
+                self.tx_log.append((time.monotonic_ns(), frame))
         return seq
 
     def receive(self, timeout: float | None = None) -> list[Frame]:
@@ -132,8 +139,11 @@ class SerialLink:
         if not data:
             return []
         if self.rx_log is not None:
-            self.rx_log.append(data)
-        return self.decoder.feed(data)
+            self.rx_log.append((time.monotonic_ns(), data))
+        frames = self.states.expand(self.decoder.feed(data))
+        if self.states.take_request():  # a compact sample could not be verified
+            self.send(GetState())
+        return frames
 
     def wait_for(self, predicate: Any, timeout: float) -> tuple[Frame | None, list[Frame]]:
         """Receive until a frame satisfies ``predicate``; returns it and every frame seen."""

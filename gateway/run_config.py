@@ -120,6 +120,9 @@ class RunSummary:
     record_us_p99: float | None = None
     device_counters: dict[str, int] = field(default_factory=dict)
     decoder_dropped: int = 0
+    #: protocol 1.1: compact STATEs expanded, and those that could not be verified (dropped)
+    compact_expanded: int = 0
+    compact_dropped: int = 0
     caps: dict[str, int] = field(default_factory=dict)
     log: str | None = None
     recorder_failure: str | None = None

@@ -138,7 +138,7 @@ class GatewayRunner:
         self._t0 = time.monotonic_ns()
         self._start = time.monotonic()
         self.signals = StopSignals()
-        self.log = SessionLog(recorder, self.now_ns)
+        self.log = SessionLog(recorder, self.now_ns, self._t0)
         self._requests: queue.SimpleQueue[str] = queue.SimpleQueue()
         self._side_frames: list[Frame] = []
         self._foreign_run = 0
@@ -149,6 +149,8 @@ class GatewayRunner:
         self._estop_requested = False
         self._gc_prepared = False
         self._dropped_before = 0
+        self._expanded_before = 0
+        self._compact_dropped_before = 0
         self._side_samples = 0
         self._last_state: State | None = None
         self._last_obs: Any = None
@@ -422,10 +424,13 @@ class GatewayRunner:
 
     def _drop_link(self) -> None:
         self._dropped_before += self.link.decoder.counters.dropped
-        self.log.drain_raw(self.link, self.now_ns())
+        self._expanded_before += self.link.states.counters.expanded
+        self._compact_dropped_before += self.link.states.counters.dropped
+        self.log.drain_raw(self.link)
         self.link.close()
 
     def _adopt(self, link: SerialLink) -> None:
+        self._event(f"link opened again: {link.url}", kind="link_open")  # a fresh decoder
         link.rx_log = [] if self.log.active else None
         link.tx_log = [] if self.log.active else None
         self.link = link
@@ -597,7 +602,7 @@ class GatewayRunner:
             states = self._states_of(frames, rx_ns)
             if not states:
                 if frames:
-                    log.drain_raw(link, rx_ns)
+                    log.drain_raw(link)
                 if core.link_lost(rx_ns):
                     raise _LinkDown(f"no STATE for {cfg.link_loss_s:g} s")
                 continue
@@ -621,7 +626,7 @@ class GatewayRunner:
                 clock.update(st.t_us, rx_ns // 1000)
             if log.active:
                 t_rec = time.perf_counter_ns()
-                log.drain_raw(link, rx_ns)
+                log.drain_raw(link)
                 rec = log.recorder
                 assert rec is not None
                 answer = d.answer
@@ -738,7 +743,7 @@ class GatewayRunner:
             self.log.write("/counters", self.now_ns(), s.device_counters)
         self._event(f"safe stop: {s.safe_stop}", "info" if estop or "DISARM acknowledged"
                     in done else "warning", "safe_stop")
-        self.log.drain_raw(link, self.now_ns())
+        self.log.drain_raw(link)
         self.log.commit()
 
     def _update_stats(self) -> None:
@@ -760,6 +765,8 @@ class GatewayRunner:
         s = self.summary
         s.wall_s = time.monotonic() - self._start
         s.decoder_dropped = self._dropped_before + self.link.decoder.counters.dropped
+        s.compact_expanded = self._expanded_before + self.link.states.counters.expanded
+        s.compact_dropped = self._compact_dropped_before + self.link.states.counters.dropped
         s.recorder_failure = self.log.failure
         self._update_stats()
 

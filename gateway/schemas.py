@@ -68,7 +68,7 @@ SUMMARY_PROPERTIES: dict[str, Any] = {
     "host_us_p50": _nullable(_NUM), "host_us_p99": _nullable(_NUM),
     "record_us_p50": _nullable(_NUM), "record_us_p99": _nullable(_NUM),
     "device_counters": {"type": "object", "additionalProperties": _INT},
-    "decoder_dropped": _INT,
+    "decoder_dropped": _INT, "compact_expanded": _INT, "compact_dropped": _INT,
     "caps": {"type": "object"},
     "log": _nullable(_STR),
     "recorder_failure": _nullable(_STR),

@@ -34,12 +34,14 @@ class SessionLog:
         The session clock (host ns since the session started).
     """
 
-    def __init__(self, recorder: Recorder | None, now_ns: Callable[[], int]) -> None:
+    def __init__(self, recorder: Recorder | None, now_ns: Callable[[], int],
+                 t0_ns: int = 0) -> None:
         self.recorder = recorder
         self.active = recorder is not None  #: still recording
         self.broke: RecorderWriteError | None = None  #: the first failure, once it failed
         self.failure: str | None = None  #: what failed and how much was kept, in words
         self.now_ns = now_ns
+        self.t0_ns = t0_ns  #: the monotonic time of log time 0
         self.enc = JsonEncoder()
 
     def failed(self, exc: RecorderWriteError) -> None:
@@ -73,13 +75,16 @@ class SessionLog:
         if self.active:
             self.write("/state", log_ns, self.enc.state(st, answered, segment), st.t_us * 1000)
 
-    def drain_raw(self, link: SerialLink, now: int) -> None:
-        """The raw link bytes read and written since the last drain, onto ``/link/*``."""
+    def drain_raw(self, link: SerialLink) -> None:
+        """The raw link bytes read and written since the last drain, onto ``/link/*``, each
+        at the log time it was read or written (so the two streams interleave as they did:
+        what replay needs to expand a compact STATE from the CMDs sent before it)."""
         if self.active:
-            for chunk in link.rx_log or ():
-                self.write("/link/rx", now, chunk)
-            for frame in link.tx_log or ():
-                self.write("/link/tx", now, frame)
+            t0 = self.t0_ns
+            for t, chunk in link.rx_log or ():
+                self.write("/link/rx", t - t0, chunk)
+            for t, frame in link.tx_log or ():
+                self.write("/link/tx", t - t0, frame)
         if link.rx_log:
             link.rx_log.clear()
         if link.tx_log:

@@ -1,8 +1,10 @@
 """The Python virtual device: :class:`~hil.device_core.DeviceCore` in real time.
 
 A thin I/O shell around the sans-I/O core.  Device time is the wall clock (monotonic)
-since the device started; a thread sleeps until the core's next deadline or until the
-host sends bytes.  Two ways in:
+since the device started, paused while the device's thread is starved by a loaded
+machine (:data:`STALL_US`: a microcontroller is never descheduled, so the host must not
+be blamed with a watchdog trip for the simulator's stall); a thread sleeps until the
+core's next deadline or until the host sends bytes.  Two ways in:
 
 - :class:`VirtualDevice` with :meth:`VirtualDevice.open_pipe` gives an in-process byte
   pipe; the ``hilsim://`` pyserial URL handler (:mod:`hil.urlhandler`) uses it.
@@ -23,9 +25,13 @@ from typing import Any
 
 from firmware_proto.messages import ResetCause
 from gateway.bytequeue import ByteQueue
-from hil.device_core import DeviceCore
+from hil.device_core import MAX_RATE_HZ, DeviceCore
 from hil.exceptions import HilError
 from hil.plant import HeldPlant, Plant
+
+#: A wake-up later than this (the thread was starved) pauses the device clock by the delay:
+#: a real microcontroller is never descheduled, and the host must not be blamed for it.
+STALL_US = 15_000
 
 
 def _now_us() -> int:
@@ -71,13 +77,20 @@ class VirtualDevice:
     ----------
     plant
         What stands behind the inputs and coils (a :class:`~hil.plant.HeldPlant` by default).
+    max_rate_hz, baud
+        The highest sample rate it accepts, and optionally the line rate whose link budget
+        limits it further (see :class:`~hil.device_core.DeviceCore`).
     """
 
-    def __init__(self, plant: Plant | None = None, *, boot_count: int = 1) -> None:
+    def __init__(self, plant: Plant | None = None, *, boot_count: int = 1,
+                 max_rate_hz: int = MAX_RATE_HZ, baud: int | None = None) -> None:
         self.plant: Plant = plant if plant is not None else HeldPlant()
         self._t0 = _now_us()
+        self.stalls = 0  #: times this device's thread was starved past STALL_US
+        self.stalled_us = 0  #: device time paused for those stalls, in all
         self._lock = threading.RLock()
-        self.core = DeviceCore(self.plant, boot_count=boot_count)
+        self.core = DeviceCore(self.plant, boot_count=boot_count, max_rate_hz=max_rate_hz,
+                               baud=baud)
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._to_device: ByteQueue | None = None
@@ -167,10 +180,21 @@ class VirtualDevice:
         :class:`OSError` when the transport is gone, which ends the loop.
         """
         while not self._stop.is_set():
+            timeout = self._timeout()
+            asleep = _now_us()
             try:
-                data = read(self._timeout())
+                data = read(timeout)
             except OSError:
                 return
+            late = _now_us() - asleep - round(timeout * 1e6)
+            if late > STALL_US:
+                # This thread was not run for a while (a loaded machine): a microcontroller
+                # never is. Its clock pauses for that time, as if it had been frozen, so
+                # that the host is not blamed (a watchdog trip) for the simulator's stall.
+                with self._lock:
+                    self._t0 += late
+                    self.stalls += 1
+                    self.stalled_us += late
             with self._lock:
                 now = self.now_us()
                 out = self.core.feed(data, now) if data else self.core.poll(now)

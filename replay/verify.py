@@ -87,8 +87,11 @@ def _check_states(session: Session, ids: list[int], starts: list[int], rep: Wire
                   stop_at_first: bool) -> None:
     own = set(ids)
     counters: list[DecoderCounters] = []
-    wire: list[WireState] = [w for w in rx_states(session.raw["/link/rx"], starts[1:],
-                                                  counters) if w.session in own]
+    opened = [t for t, e in session.events() if e.get("kind") == "link_open"]
+    restarts = opened if opened else starts[1:]  # (sessions before link_open events)
+    wire: list[WireState] = [w for w in rx_states(session.raw["/link/rx"], restarts,
+                                                  counters, tx=session.raw.get("/link/tx", []))
+                             if w.session in own]
     rep.rx_dropped = sum(c.dropped for c in counters)
     records = session.raw.get("/state", [])
     enc = JsonEncoder()

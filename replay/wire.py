@@ -1,10 +1,12 @@
 """The one place where raw link bytes become typed messages (``/link/rx``, ``/link/tx``).
 
 Everything in :mod:`replay` that looks at the bytes that were on the wire goes through
-:func:`rx_states` and :func:`tx_cmds`, so a change of the wire format (issue 16: a compact
-STATE negotiated in CONFIG and expanded on the host) is adapted here alone.  Today the
-bytes are decoded with :class:`firmware_proto.FrameDecoder` and every STATE is a full
-:class:`~firmware_proto.messages.State` on the wire.
+:func:`rx_states` and :func:`tx_cmds`.  A protocol 1.1 session streams STATE_COMPACT
+samples, which only say which of the host's CMDs is driven (``cmd_seq`` and a digest):
+:func:`rx_states` expands them as the host did, with a
+:class:`~firmware_proto.expander.StateExpander` fed with both streams in the order the
+bytes were read and written (every raw chunk is logged at its own read or write time), so
+the STATEs it yields are the ones the loop saw.
 
 It also encodes the other way (:func:`encode_states`, :func:`encode_cmd`), for sessions
 written from traces (``fourphase check``'s shrunk failures).
@@ -16,6 +18,7 @@ from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 
 from firmware_proto import DecoderCounters, FrameDecoder, encode
+from firmware_proto.expander import ExpanderCounters, StateExpander
 from firmware_proto.messages import Cmd, Message, State
 
 __all__ = ["WireCmd", "WireState", "encode_cmd", "encode_states", "rx_states", "tx_cmds"]
@@ -41,34 +44,53 @@ class WireCmd:
 
 
 def rx_states(chunks: Iterable[tuple[int, bytes]], restarts: Iterable[int] = (),
-              counters: list[DecoderCounters] | None = None) -> Iterator[WireState]:
-    """The STATE frames in the device's byte stream, in the order they were received.
+              counters: list[DecoderCounters] | None = None, *,
+              tx: Iterable[tuple[int, bytes]] = (),
+              expanders: list[ExpanderCounters] | None = None) -> Iterator[WireState]:
+    """The STATE frames in the device's byte stream, in the order they were received, with
+    every compact sample expanded (or left out, as the host left it out).
 
     Parameters
     ----------
     chunks
-        ``(log_ns, bytes)`` of ``/link/rx`` in recording order (chunks as read).
+        ``(log_ns, bytes)`` of ``/link/rx`` (chunks as read, each at its read time).
     restarts
-        Log times at which the host opened a new link (a new decoder): every chunk
-        recorded after one of them is decoded afresh, as the runner did.
+        Log times at which the host opened a new link (a new decoder and expander): every
+        chunk recorded after one of them is decoded afresh, as the runner did.
     counters
         If given, the decoder counters of each link are appended to it (what was dropped).
+    tx
+        ``(log_ns, bytes)`` of ``/link/tx`` (each frame at its write time): the CMDs and
+        CONFIGs compact samples refer to.  A session of full STATEs needs none.
+    expanders
+        If given, the expander counters of each link are appended to it.
     """
     marks = sorted(restarts)
     k = 0
     dec = FrameDecoder()
-    for log_ns, data in chunks:
+    exp = StateExpander()
+    # both streams in the order they happened: a write before a read at the same ns
+    stream = sorted([(t, 0, i, d) for i, (t, d) in enumerate(tx)]
+                    + [(t, 1, i, d) for i, (t, d) in enumerate(chunks)])
+    for log_ns, is_rx, _, data in stream:
         if k < len(marks) and log_ns > marks[k]:
             while k < len(marks) and log_ns > marks[k]:
                 k += 1
             if counters is not None:
                 counters.append(dec.counters)
-            dec = FrameDecoder()
-        for frame in dec.feed(data):
+            if expanders is not None:
+                expanders.append(exp.counters)
+            dec, exp = FrameDecoder(), StateExpander()
+        if not is_rx:
+            exp.feed_tx(data)
+            continue
+        for frame in exp.expand(dec.feed(data)):
             if type(frame.msg) is State:
                 yield WireState(frame.session, frame.msg, log_ns)
     if counters is not None:
         counters.append(dec.counters)
+    if expanders is not None:
+        expanders.append(exp.counters)
 
 
 def tx_cmds(frames: Iterable[tuple[int, bytes]],

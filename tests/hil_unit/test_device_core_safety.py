@@ -76,7 +76,15 @@ class HostAgainstDevice(RuleBasedStateMachine):
 
     @rule()
     def disarm(self) -> None:
+        c = self.core
+        before = (c.state, c.latched, c.flag_estop, c.flag_wdt, c.session)
         self._send(Disarm())
+        if c.session and self.session == c.session:
+            if before[0] == DeviceState.SAFE:  # latched SAFE: DISARM changes nothing
+                assert (c.state, c.latched, c.flag_estop, c.flag_wdt, c.session) == before
+                assert c.latched
+            else:
+                assert c.state == DeviceState.CONFIGURED and not c.latched
 
     @rule()
     def estop(self) -> None:
@@ -159,3 +167,38 @@ class HostAgainstDevice(RuleBasedStateMachine):
 TestHostAgainstDevice = HostAgainstDevice.TestCase
 TestHostAgainstDevice.settings = settings(max_examples=150, stateful_step_count=40,
                                           deadline=None)
+
+
+def test_a_starved_virtual_device_pauses_its_clock_instead_of_tripping_its_watchdog() -> None:
+    import sys
+    import threading
+    import time as _time
+
+    from gateway.controller import Controller
+    from gateway.link import SerialLink
+    from gateway.robot import load_robot
+    from gateway.runner import GatewayRunner, RunnerConfig
+    from hil.plant import HeldPlant
+    from hil.virtual_device import VirtualDevice
+
+    dev = VirtualDevice(HeldPlant())
+    path = dev.serve_pty()
+    try:
+        with SerialLink.open(path) as link:
+
+            def starve() -> None:  # hold the interpreter lock from this thread for 0.3 s
+                _time.sleep(0.8)
+                end = _time.perf_counter() + 0.3
+                sys.setswitchinterval(1.0)
+                while _time.perf_counter() < end:
+                    pass
+                sys.setswitchinterval(0.005)
+
+            threading.Thread(target=starve, daemon=True).start()
+            summary = GatewayRunner(link, Controller(load_robot()), None,
+                                    RunnerConfig(duration_s=2.0, link_loss_s=1.0)).run()
+        assert summary.outcome == "completed", summary.stop_reason
+        assert dev.core.counters.wdt_trips == 0
+        assert dev.stalls >= 1 and dev.stalled_us >= 100_000
+    finally:
+        dev.close()

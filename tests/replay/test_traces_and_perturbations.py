@@ -52,9 +52,11 @@ def test_a_window_is_a_session_of_its_own(base) -> None:  # type: ignore[no-unty
 
 
 def test_dropped_states_are_gone(base) -> None:  # type: ignore[no-untyped-def]
+    window = states(p.Perturbed(0, 100).build(base))
+    gone = {st.sample_seq for st in window[10:15]}
     w = p.Perturbed(0, 100, (p.DropStates(10, 5),)).build(base)
     seqs = [st.sample_seq for st in states(w)]
-    assert len(seqs) == 95 and not set(range(10, 15)) & set(seqs)
+    assert len(seqs) == len(window) - 5 and not gone & set(seqs)
 
 
 def test_a_duplicated_state_arrives_twice(base) -> None:  # type: ignore[no-untyped-def]
