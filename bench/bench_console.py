@@ -17,67 +17,23 @@ Goals (issue 13): the loop's p99 with the console on within 10 % of off; e-stop 
 from __future__ import annotations
 
 import argparse
-import fcntl
 import os
 import re
-import select
 import signal
 import statistics
-import struct
 import subprocess
 import sys
 import tempfile
-import termios
 import time
 from typing import Any
 
 from firmware_proto.messages import Estop
 from hil.plant import HeldPlant
+from hil.terminal import Terminal
 from hil.virtual_device import VirtualDevice
 
 FOURPHASE = [sys.executable, "-m", "gateway.cli"]
-ANSI = re.compile(r"\x1b\[[0-9;?<>=]*[a-zA-Z~]|\x1b[()][0-9A-B]|\x1b[>=]")
 HOST = re.compile(r"host receive->send p50 (\d+) us, p99 (\d+) us")
-
-
-class Terminal:
-    def __init__(self, argv: list[str], cwd: str) -> None:
-        self.master, slave = os.openpty()
-        fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 45, 130, 0, 0))
-        env = dict(os.environ, TERM="xterm-256color")
-        self.proc = subprocess.Popen(argv, stdin=slave, stdout=slave, stderr=slave, env=env,
-                                     cwd=cwd, start_new_session=True)
-        os.close(slave)
-        self.out = bytearray()
-
-    def pump(self, seconds: float) -> None:
-        end = time.monotonic() + seconds
-        while time.monotonic() < end:
-            ready, _, _ = select.select([self.master], [], [], 0.02)
-            if ready:
-                try:
-                    self.out += os.read(self.master, 65536)
-                except OSError:
-                    return
-
-    def text(self) -> str:
-        return ANSI.sub("", self.out.decode(errors="replace"))
-
-    def wait_for(self, needle: str, timeout: float = 20.0) -> None:
-        end = time.monotonic() + timeout
-        while time.monotonic() < end:
-            self.pump(0.05)
-            if needle in self.text():
-                return
-        raise RuntimeError(f"{needle!r} never appeared:\n{self.text()[-1500:]}")
-
-    def finish(self, timeout: float = 30.0) -> int:
-        end = time.monotonic() + timeout
-        while self.proc.poll() is None and time.monotonic() < end:
-            self.pump(0.05)
-        self.pump(0.2)
-        os.close(self.master)
-        return self.proc.wait(5)
 
 
 def loop_cost(seconds: float, rounds: int, tmp: str) -> list[dict[str, Any]]:
@@ -95,13 +51,13 @@ def loop_cost(seconds: float, rounds: int, tmp: str) -> list[dict[str, Any]]:
                 term = Terminal(argv, tmp)
                 if console:  # a real robot waits for the operator: arm and walk
                     term.wait_for("CONFIGURED")
-                    os.write(term.master, b"a")
+                    term.type(b"a")
                     term.wait_for("ARMED")
-                    os.write(term.master, b"w")
+                    term.type(b"w")
                 code = term.finish(seconds + 30)
-                m = HOST.search(term.text())
+                m = HOST.search(term.text)
                 if m is None:
-                    raise RuntimeError(f"no latency line (exit {code}):\n{term.text()[-1500:]}")
+                    raise RuntimeError(f"no latency line (exit {code}):\n{term.text[-1500:]}")
                 rows.append({"console": console, "p50": int(m[1]), "p99": int(m[2])})
                 print(f"  console {'on ' if console else 'off'}: host p50 {m[1]} us, "
                       f"p99 {m[2]} us", flush=True)
@@ -129,13 +85,13 @@ def estop_latency(presses: int, tmp: str) -> list[float]:
         for i in range(presses):
             term = Terminal([*FOURPHASE, "run", "--port", path, "--no-rt", "--log", "none"], tmp)
             term.wait_for("CONFIGURED")
-            os.write(term.master, b"a")
+            term.type(b"a")
             term.wait_for("ARMED")
-            os.write(term.master, b"w")
+            term.type(b"w")
             term.pump(0.3)
             seen.clear()
             t0 = time.monotonic_ns()
-            os.write(term.master, b" ")
+            term.type(b" ")
             end = time.monotonic() + 5
             while not seen and time.monotonic() < end:
                 term.pump(0.001)

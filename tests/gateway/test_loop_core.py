@@ -217,3 +217,48 @@ class LoopSafety(RuleBasedStateMachine):
 
 TestLoopSafety = LoopSafety.TestCase
 TestLoopSafety.settings = settings(max_examples=60, stateful_step_count=30, deadline=None)
+
+
+# ---------------------------------------------------------------------- older samples
+@dataclass
+class Forward:
+    """A controller that fails if it is ever handed a sample not newer than the last."""
+
+    seqs: list[int] = field(default_factory=list)
+
+    def step(self, state: State) -> Result:
+        if self.seqs and state.sample_seq <= self.seqs[-1]:
+            raise AssertionError(f"sample {state.sample_seq} after {self.seqs[-1]}")
+        self.seqs.append(state.sample_seq)
+        return Result(EXTEND)
+
+
+def forward_core() -> tuple[LoopCore, Forward]:
+    seen = Forward()
+    c = LoopCore(seen, LoopPolicy())
+    c.new_segment(0)
+    return c, seen
+
+
+def test_a_reordered_older_sample_is_not_answered_and_is_counted_stale() -> None:
+    c, seen = forward_core()
+    c.on_states([sample(1)], 5 * MS)
+    d = c.on_states([sample(0)], 6 * MS)
+    assert d.answer is None and d.unanswered == (d.unanswered[0],)
+    assert c.stats.stale == 1 and seen.seqs == [1]
+    assert c.on_states([sample(2)], 10 * MS).answer == sample(2)
+
+
+def test_a_duplicated_sample_is_answered_once() -> None:
+    c, seen = forward_core()
+    assert c.on_states([sample(5)], 5 * MS).answer is not None
+    assert c.on_states([sample(5)], 6 * MS).answer is None
+    assert seen.seqs == [5] and c.stats.stale == 1 and c.stats.skipped == 0
+
+
+def test_a_new_segment_may_start_its_samples_from_zero_again() -> None:
+    c, seen = forward_core()
+    c.on_states([sample(900)], 5 * MS)
+    c.new_segment(100 * MS)
+    assert c.on_states([sample(0)], 101 * MS).answer is not None
+    assert c.stats.stale == 0 and len(seen.seqs) == 2

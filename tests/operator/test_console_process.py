@@ -2,15 +2,10 @@
 
 from __future__ import annotations
 
-import fcntl
 import os
-import re
-import select
 import signal
-import struct
 import subprocess
 import sys
-import termios
 import time
 from pathlib import Path
 
@@ -18,61 +13,12 @@ import pytest
 
 from firmware_proto.messages import DeviceState
 from hil.stand import StandPlant
+from hil.terminal import Terminal
 from hil.virtual_device import VirtualDevice
 
 from ..realtime import realtime
 
 pytestmark = pytest.mark.hil
-
-ANSI = re.compile(r"\x1b\[[0-9;?<>=]*[a-zA-Z~]|\x1b[()][0-9A-B]|\x1b[>=]")
-
-
-class Terminal:
-    """A pty the test types into and reads the screen text from."""
-
-    def __init__(self, argv: list[str], cwd: Path) -> None:
-        self.master, slave = os.openpty()
-        fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 45, 130, 0, 0))
-        env = dict(os.environ, TERM="xterm-256color", COLUMNS="130", LINES="45")
-        self.proc = subprocess.Popen(argv, stdin=slave, stdout=slave, stderr=slave, env=env,
-                                     cwd=cwd, start_new_session=True)
-        os.close(slave)
-        self.out = bytearray()
-
-    def pump(self, seconds: float) -> None:
-        end = time.monotonic() + seconds
-        while time.monotonic() < end:
-            ready, _, _ = select.select([self.master], [], [], 0.05)
-            if ready:
-                try:
-                    self.out += os.read(self.master, 65536)
-                except OSError:
-                    return
-
-    def wait_for(self, text: str, timeout: float = 15.0) -> None:
-        end = time.monotonic() + timeout
-        while time.monotonic() < end:
-            self.pump(0.1)
-            if text in self.text:
-                return
-        raise AssertionError(f"{text!r} never appeared on the terminal:\n{self.text[-2000:]}")
-
-    def type(self, keys: bytes) -> None:
-        os.write(self.master, keys)
-
-    @property
-    def text(self) -> str:
-        return ANSI.sub("", self.out.decode(errors="replace"))
-
-    def finish(self, timeout: float = 20.0) -> int:
-        end = time.monotonic() + timeout
-        while self.proc.poll() is None and time.monotonic() < end:
-            self.pump(0.1)
-        self.pump(0.3)
-        code = self.proc.wait(1)
-        os.close(self.master)
-        return code
-
 
 FOURPHASE = [sys.executable, "-m", "gateway.cli"]
 
