@@ -29,7 +29,11 @@ AT_ONCE = {"fault:protect_loses", "fault:extends_after_safe", "fault:no_miss_bud
 def test_each_known_fault_is_caught_by_its_property_on_a_short_trace(name: str) -> None:
     base = trace("sim-learn.mcap" if name in LEARNING else "run-hilsim.mcap")
     prop = by_name([CAUGHT_BY[name]])[0]
-    (verdict,) = check_trace(base, properties=[prop], examples=200, seed=0,
+    # The search stops at the first failure; its budget is generous because Hypothesis's
+    # engine is not exactly reproducible from run to run (the number of examples it takes
+    # to find a fault varies with what ran before it in the process): the test is that the
+    # property *can* fail, not how fast the search gets there.
+    (verdict,) = check_trace(base, properties=[prop], examples=1000, seed=0,
                              system=FAULTS[name], max_len=400)
     assert verdict.failure is not None, f"{prop.name} did not catch {name}"
     failure = verdict.failure

@@ -55,8 +55,10 @@ def test_a_property_that_fails_reports_its_example_and_writes_the_session(tmp_pa
     sessions = tmp_path / "sessions"
     sessions.mkdir()
     shutil.copy(Path(__file__).parents[1] / "data" / "run-hilsim.mcap", sessions / "run.mcap")
+    # (a generous budget: the search stops at the first failure, and how many examples it
+    # takes varies from process to process)
     out = pytest_run(tmp_path, "--fourphase-sessions", str(sessions), "--fourphase-examples",
-                     "60", "--fourphase-system", "fault:protect_loses", "--fourphase-out",
+                     "500", "--fourphase-system", "fault:protect_loses", "--fourphase-out",
                      str(tmp_path / "failures"), "-k", "protect_wins")
     text = out.stdout + out.stderr
     assert out.returncode == 1, text
