@@ -68,6 +68,7 @@ class JogProgram:
         self._release = False
         self._t_us = 0
         self.jogs = 0  #: jogs started
+        self._channels = self.channels()
 
     # ------------------------------------------------------------------ the operator
     def jog(self, channel: int, mode: str, duty: int) -> None:
@@ -113,13 +114,20 @@ class JogProgram:
 
     # ------------------------------------------------------------------ the console
     def channel_names(self) -> list[str]:
-        names = [f"valve {k}" for k in range(N_VALVES)]
+        return [c["name"] for c in self.channels()]
+
+    def channels(self) -> list[dict[str, Any]]:
+        """Per valve channel: the cylinder it drives, the A/D channel of that cylinder's pot,
+        and the pot's calibration ``[raw_min, raw_max]`` in the robot file (None without one)."""
+        out: list[dict[str, Any]] = [{"name": f"valve {k}", "adc": k, "cal": None}
+                                     for k in range(N_VALVES)]
         if self.robot is not None:
             for leg in self.robot.legs:
                 for cyl_name, cyl in zip(("alpha", "beta", "gamma", "delta"), leg.cylinders,
                                          strict=True):
-                    names[cyl.valve] = f"{leg.name} {cyl_name}"
-        return names
+                    out[cyl.valve] = {"name": f"{leg.name} {cyl_name}", "adc": cyl.adc,
+                                      "cal": [cyl.raw_min, cyl.raw_max]}
+        return out
 
     def status(self) -> dict[str, Any]:
         a = self.active
@@ -128,4 +136,4 @@ class JogProgram:
                                                "duty": a.duty,
                                                "left_ms": max(0, (a.until_us - self._t_us)
                                                               // 1000)},
-                "names": self.channel_names()}
+                "names": self.channel_names(), "channels": self._channels}

@@ -39,6 +39,15 @@ CODE_STYLE = {1: "green", 2: "green", 3: "green", 4: "bright_green", 5: "white",
               7: "yellow", 8: "bold red"}
 
 
+def _stroke(raw: int, cal: list[int] | None) -> str:
+    """The calibrated stroke (0 % contracted, 100 % extended), from the robot file's pot
+    calibration; outside the calibrated range it is shown with a mark."""
+    if not cal or cal[0] == cal[1]:
+        return "-"
+    s = 100.0 * (raw - cal[0]) / (cal[1] - cal[0])
+    return f"{s:5.1f} %" + (" !" if s < -2 or s > 102 else "")
+
+
 def _flags(v: int) -> str:
     return " ".join(name for bit, name in FLAG_NAMES if v & bit) or "-"
 
@@ -217,10 +226,12 @@ class ConsoleApp(App[None]):
     def _render_io(self, st: dict[str, Any]) -> None:
         program = st.get("program") or {}
         names = program.get("names") or [f"valve {k}" for k in range(16)]
+        channels = program.get("channels") or [{"name": n, "adc": k, "cal": None}
+                                                for k, n in enumerate(names)]
         adc = st.get("adc") or [0] * 16
         applied = st.get("applied") or [[0, 0]] * 16
         pots = Table(expand=True)
-        for col in ("ch", "cylinder", "raw A/D", "applied"):
+        for col in ("ch", "cylinder", "A/D", "raw", "stroke", "applied"):
             pots.add_column(col)
         jog = program.get("jog")
         for k in range(16):
@@ -229,7 +240,11 @@ class ConsoleApp(App[None]):
             mark = ">" if k == self.channel else " "
             style = "bold reverse" if jog and jog.get("channel") == k else (
                 "bold" if k == self.channel else "")
-            pots.add_row(f"{mark}{k}", names[k], str(adc[k]), Text(out, style=style))
+            ch = channels[k]
+            raw = adc[ch["adc"]] if 0 <= ch["adc"] < len(adc) else 0
+            stroke = _stroke(raw, ch.get("cal"))
+            pots.add_row(f"{mark}{k}", ch["name"], str(ch["adc"]), str(raw), stroke,
+                         Text(out, style=style))
         self.query_one("#main", Static).update(pots)
         di = int(st.get("di", 0))
         switches = Text()

@@ -322,3 +322,15 @@ def test_quit_in_the_console_disarms_the_real_firmware(
         frame, _ = link.wait_for(lambda f: isinstance(f.msg, State), 2.0)
     assert frame is not None and isinstance(frame.msg, State)
     assert frame.msg.state == DeviceState.CONFIGURED
+
+
+def test_the_io_panel_shows_each_pot_as_its_calibrated_stroke() -> None:
+    from gateway.console.app import _stroke
+
+    ch = JogProgram(load_robot()).channels()
+    assert ch[2] == {"name": "LF gamma", "adc": 2, "cal": [102, 921]}
+    assert _stroke(102, [102, 921]).strip() == "0.0 %"
+    assert _stroke(921, [102, 921]).strip() == "100.0 %"
+    assert _stroke(921, [921, 102]).strip() == "0.0 %", "a pot mounted the other way round"
+    assert _stroke(1000, [102, 921]).endswith("!"), "outside the calibrated range"
+    assert _stroke(500, None) == "-"
