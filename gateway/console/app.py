@@ -44,7 +44,7 @@ def _stroke(raw: int, cal: list[int] | None) -> str:
     calibration; outside the calibrated range it is shown with a mark."""
     if not cal or cal[0] == cal[1]:
         return "-"
-    s = 100.0 * (raw - cal[0]) / (cal[1] - cal[0])
+    s = 100.0 * (raw - cal[0]) / (cal[1] - cal[0]) + 0.0  # (+ 0.0: no "-0.0")
     return f"{s:5.1f} %" + (" !" if s < -2 or s > 102 else "")
 
 

@@ -1,8 +1,9 @@
 """Every way a session ends goes through the safe stop; lost links come back, in one log.
 
-These run the real runner against the Python virtual device in this process (``hilsim://``
-with a registered device), so the test can look at the device after the session: what
-state it is in, what its coils did, what it counted.
+These run the real runner against the Python virtual device over a real pty, served from
+this process behind a stable path (as udev names a USB board), so the test can unplug it,
+plug a rebooted one in, and look at the device after the session: what state it is in,
+what its coils did, what it counted.
 """
 
 from __future__ import annotations
@@ -61,31 +62,37 @@ class WatchedPlant(HeldPlant):
 
 
 class Bench:
-    """A registered virtual device the test can unplug, replace and inspect."""
+    """A virtual device on a real pty, behind ``link`` (a symlink to the pty), that the test
+    can unplug (the pty goes away), replace by a rebooted one, and inspect."""
 
-    def __init__(self, name: str) -> None:
-        self.name = name
-        self.url = f"hilsim://{name}"
+    def __init__(self, link: Path) -> None:
+        self.link = link
+        self.url = str(link)
         self.plant = WatchedPlant()
         self.device = VirtualDevice(self.plant)
-        register_device(name, self.device)
+        self._serve()
+
+    def _serve(self) -> None:
+        path = self.device.serve_pty()
+        tmp = self.link.with_name(self.link.name + ".tmp")
+        tmp.unlink(missing_ok=True)
+        os.symlink(path, tmp)
+        os.replace(tmp, self.link)
 
     def unplug(self) -> None:
-        unregister_device(self.name)
         self.device.close()
 
     def plug_in_a_rebooted_device(self) -> None:
         self.device = VirtualDevice(self.plant, boot_count=self.device.core.boot_count + 1)
-        register_device(self.name, self.device)
+        self._serve()
 
     def close(self) -> None:
-        unregister_device(self.name)
         self.device.close()
 
 
 @pytest.fixture
-def bench(request: pytest.FixtureRequest) -> Iterator[Bench]:
-    b = Bench(f"safe-{request.node.name}"[:60])
+def bench(tmp_path: Path) -> Iterator[Bench]:
+    b = Bench(tmp_path / "robot")
     yield b
     b.close()
 
@@ -240,15 +247,19 @@ def test_frames_of_another_session_drive_nothing_and_are_not_answered(bench: Ben
     dev = bench.device
 
     def intrude() -> None:
-        to_device, from_device = dev._to_device, dev._from_device
-        assert to_device is not None and from_device is not None
         stranger = dev.core.session ^ 0x5555
-        # a stale writer's CMD, far "newer", asking for every valve open
-        to_device.write(b"\x00" + encode(Cmd(0, EXTEND_ALL), stranger, 0x7000))
+        # a stale writer that ignores the port's lock: its CMD, far "newer", asks for every
+        # valve open
+        fd = os.open(os.readlink(bench.link), os.O_WRONLY | os.O_NOCTTY)
+        try:
+            os.write(fd, b"\x00" + encode(Cmd(0, EXTEND_ALL), stranger, 0x7000))
+        finally:
+            os.close(fd)
         # a STATE of another session arriving at the host
         fake = State(1, 99999, (1023,) * 16, 0xFFF, 0, 0, LOCKED, DeviceState.ARMED,
                      StateFlags.NONE)
-        from_device.write(encode(fake, stranger, 1))
+        assert dev._pty_master is not None
+        os.write(dev._pty_master, encode(fake, stranger, 1))
 
     with SerialLink.open(bench.url) as link:
         runner = GatewayRunner(link, Controller(load_robot()), None, RunnerConfig(duration_s=1.5))
@@ -297,9 +308,15 @@ def test_a_second_writer_cannot_open_a_port_the_gateway_holds(tmp_path: Path) ->
         dev.close()
 
 
-def test_a_registered_virtual_device_takes_one_port_at_a_time(bench: Bench) -> None:
-    with SerialLink.open(bench.url), pytest.raises(LinkBusyError, match="in use"):
-        SerialLink.open(bench.url)
+def test_a_registered_virtual_device_takes_one_port_at_a_time() -> None:
+    dev = VirtualDevice(HeldPlant())
+    url = register_device("one-port-at-a-time", dev)
+    try:
+        with SerialLink.open(url), pytest.raises(LinkBusyError, match="in use"):
+            SerialLink.open(url)
+    finally:
+        unregister_device("one-port-at-a-time")
+        dev.close()
 
 
 def test_every_session_id_is_fresh_and_valid() -> None:
