@@ -226,7 +226,7 @@ def run(
     t = 0
     k = 0
     sense = model.sense
-    advance = model.advance
+    advance = model.advance_unchecked  # each valve's drive is checked once, below
     step = ctrl.step
     command = ctrl.command
     cpp = ctrl.cpp
@@ -255,8 +255,11 @@ def run(
         except KeyError:
             for v in cmd:
                 if id(v) not in drive_of_id:
+                    u = _SIGN[v.mode] * v.duty
+                    if not -1.0 <= u <= 1.0:
+                        raise ClosedLoopError(f"valve {v} drives {u!r}, outside -1..1") from None
                     keep.append(v)
-                    drive_of_id[id(v)] = _SIGN[v.mode] * v.duty
+                    drive_of_id[id(v)] = u
             drive = list(map(drive_get, map(id, cmd)))
         t += tick_us
         advance(t, drive)

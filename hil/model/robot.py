@@ -23,6 +23,7 @@ import math
 import random
 from collections.abc import Sequence
 from dataclasses import dataclass
+from operator import add, mul
 
 from gateway.robot import LEG_NAMES, RobotDescription, load_robot
 from hil.exceptions import ModelError
@@ -209,16 +210,6 @@ class RobotModel:
             out.append((hx + fx, (hip_y + down * sin(roll)) * side, -down * cos(roll)))
         return out
 
-    def _feet_and_cog(self) -> tuple[list[tuple[float, float, float]], tuple[float, float]]:
-        """:meth:`_foot_positions` and :meth:`_cog` in one pass (the hot path)."""
-        feet = self._foot_positions()
-        f0, f1, f2, f3 = feet
-        k = self._cog_k
-        return feet, (
-            k * (f0[0] + f1[0] + f2[0] + f3[0]),
-            k * (f0[1] + f1[1] + f2[1] + f3[1]),
-        )
-
     def _cog(self, feet: list[tuple[float, float, float]]) -> tuple[float, float]:
         """COG in the body frame: the body's mass at the centre, each leg's at mid-leg."""
         mx = 0.0
@@ -289,33 +280,54 @@ class RobotModel:
             raise ModelError(f"drive[{bad}] = {drive[bad]!r} is outside -1..1")
         if t_us < self.t_us:
             raise ModelError(f"time went back: advance to {t_us} µs, model is at {self.t_us} µs")
+        self.advance_unchecked(t_us, drive)
+
+    def advance_unchecked(self, t_us: int, drive: Sequence[float]) -> None:
+        """:meth:`advance` without its checks, for callers that guarantee them.
+
+        ``drive`` must be 16 values within -1..1 and ``t_us`` not before the model's time
+        (the in-process loop checks each valve's drive once, when it first sees it).
+        """
         remaining = (t_us - self.t_us) * 1e-6
         self.t_us = t_us
+        strokes = self.strokes
+        loads = self._loads
+        fric = self._fric
+        v_free = self._v_free
+        body = self.body
+        tilt_update = self.tilt.update
+        k = self._cog_k
+        atan = math.atan
         while remaining > 1e-9:
             dt = MAX_SUBSTEP_S if remaining > MAX_SUBSTEP_S else remaining
             remaining -= dt
             self._set_loads()
-            integrate_strokes(self.strokes, drive, self._loads, self._fric, self._v_free, dt)
-            feet, cog = self._feet_and_cog()
-            self._feet = feet
-            self.body.step(feet, cog, dt)
-            self._update_tilt(dt)
+            integrate_strokes(strokes, drive, loads, fric, v_free, dt)
+            # the feet and the COG (as :meth:`_cog` sums them, in one pass: the hot path)
+            self._feet = feet = self._foot_positions()
+            f0, f1, f2, f3 = feet
+            cog = (k * (f0[0] + f1[0] + f2[0] + f3[0]), k * (f0[1] + f1[1] + f2[1] + f3[1]))
+            body.step(feet, cog, dt)
+            # the tilt switches (:meth:`_update_tilt`, inline)
+            tilt_update(
+                atan(body.a), atan(body.b), body.vx, body.vy,
+                body.impact, body.impact_a, body.impact_b, dt,
+            )
 
     def sense(self) -> tuple[tuple[int, ...], int]:
         """Raw A/D counts by A/D channel (16) and the 12 digital-input bits."""
         i = self._noise_i
-        raw = [
-            int(lo + x * span + n)
-            for lo, span, x, n in zip(
-                self._cal_lo, self._cal_span, self.strokes, self._noise[i : i + N_CH], strict=True
-            )
-        ]
+        # int(lo + x * span + n) per channel, as C-level maps (the products commute exactly)
+        raw = tuple(map(int, map(
+            add, map(add, self._cal_lo, map(mul, self.strokes, self._cal_span)),
+            self._noise[i : i + N_CH],
+        )))
         self._noise_i = (i + self._noise_stride) % self._noise_n
         top = self._adc_max
         if min(raw) < 0 or max(raw) > top:
-            raw = [0 if v < 0 else top if v > top else v for v in raw]
+            raw = tuple([0 if v < 0 else top if v > top else v for v in raw])
         order = self._adc_order
-        adc = raw if order is None else [raw[k] for k in order]
+        adc = raw if order is None else tuple([raw[k] for k in order])
         di = self.tilt.state
         contact = self.body.contact
         bits = self._foot_bit
@@ -327,7 +339,7 @@ class RobotModel:
             di |= bits[2]
         if contact[3]:
             di |= bits[3]
-        return tuple(adc), di
+        return adc, di
 
     # ------------------------------------------------------------------ inspection
     @property
