@@ -179,6 +179,14 @@ class Controller:
         )
         #: per leg (LF, RF, LB, RB), ticks per table 6.1 code (index = code)
         self.leg_counts: tuple[list[int], ...] = tuple([0] * 9 for _ in self.legs)
+        #: per leg, what :meth:`command` reads: index, Subsumption, its executor, context,
+        #: calibration (``_LegIO.cal``) and code counts, gathered once (the hot path)
+        self._hot = tuple(
+            (i, sub, sub.executor, ctx, io.cal, counts)
+            for i, (sub, ctx, io, counts) in enumerate(
+                zip(self.legs, self.contexts, self._io, self.leg_counts, strict=True)
+            )
+        )
         self._cycle_walk = 0
         self._cycle_total = 0
         self._cycle_assist = False
@@ -332,10 +340,8 @@ class Controller:
         codes: list[int] = []
         walk = 0
         assist = False
-        for i, (sub, ctx, io, counts) in enumerate(
-            zip(self.legs, self.contexts, self._io, self.leg_counts, strict=True)
-        ):
-            ia, ib, ig, id_, ma, mb, mg, md, ka, kb, kg, kd, p0, p1, foot = io.cal
+        for i, sub, ex, ctx, cal, counts in self._hot:
+            ia, ib, ig, id_, ma, mb, mg, md, ka, kb, kg, kd, p0, p1, foot = cal
             a = (adc[ia] - ma) * ka
             b = (adc[ib] - mb) * kb
             g = (adc[ig] - mg) * kg
@@ -362,7 +368,7 @@ class Controller:
             outs[i] = sub.step(ctx, now)
 
             # the table 6.1 code, as _leg_observation gives it
-            prog = sub.executor.program
+            prog = ex.program
             code = 0 if prog is None or sub.active is None else prog.tag
             codes.append(code)
             counts[code] += 1

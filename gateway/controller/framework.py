@@ -211,10 +211,11 @@ class Subsumption(Generic[C, Out]):
     #: tick instead of one per behaviour; the behaviours' triggers stay the definition)
     triggers: Callable[[C], int] | None = None
     _started: int = field(default=-1, repr=False)  #: tick the active behaviour took over
-    #: (fired, active id, exclude) -> winner: arbitration is a function of these alone
-    _winners: dict[tuple[int, int, int], Behaviour[C, Out] | None] = field(
-        default_factory=dict, repr=False
-    )
+    #: key(fired, active id, exclude) -> winner: arbitration is a function of these alone;
+    #: the key packs the three masks into one int (:meth:`_key`), cheaper to hash than a tuple
+    _winners: dict[int, Behaviour[C, Out] | None] = field(default_factory=dict, repr=False)
+    _ids: int = field(default=0, init=False, repr=False)  #: OR of all behaviour IDs
+    _shift: int = field(default=0, init=False, repr=False)  #: bits of a mask in the key
 
     def __post_init__(self) -> None:
         seen = 0
@@ -222,6 +223,8 @@ class Subsumption(Generic[C, Out]):
             if seen & b.id:
                 raise ControllerError(f"{self.name}: behaviour id {b.id} ({b.name}) used twice")
             seen |= b.id
+        self._ids = seen
+        self._shift = seen.bit_length()
         for b in self.behaviours:
             if b.mask & ~seen:
                 raise ControllerError(
@@ -260,7 +263,16 @@ class Subsumption(Generic[C, Out]):
         else:
             fired = triggers(ctx)
         self.fired = fired
-        key = (fired, 0 if active is None else active.id, exclude)
+        return self._winner(fired, active, exclude)
+
+    def _winner(
+        self, fired: int, active: Behaviour[C, Out] | None, exclude: int
+    ) -> Behaviour[C, Out] | None:
+        """The winner of :meth:`arbitrate` once the triggers gave ``fired`` (cached)."""
+        shift = self._shift
+        key = fired | (0 if active is None else active.id) << shift | (
+            exclude & self._ids
+        ) << (2 * shift)
         try:
             return self._winners[key]
         except KeyError:
@@ -296,7 +308,15 @@ class Subsumption(Generic[C, Out]):
         """One tick: arbitrate, run the executor, handle completion. Returns the output."""
         self.finished = None
         active = self.active
-        winner = self.arbitrate(ctx, active)
+        triggers = self.triggers
+        if triggers is None:
+            winner = self.arbitrate(ctx, active)
+        else:  # arbitrate() inline, its cache hit first (the hot path)
+            fired = self.fired = triggers(ctx)
+            try:
+                winner = self._winners[fired | (0 if active is None else active.id) << self._shift]
+            except KeyError:
+                winner = self._winner(fired, active, 0)
         if winner is not active and winner is not None:
             self._take_over(winner, ctx, now)
         ex = self.executor

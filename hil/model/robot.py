@@ -23,6 +23,7 @@ import math
 import random
 from collections.abc import Sequence
 from dataclasses import dataclass
+from math import trunc
 from operator import add, mul
 
 from gateway.robot import LEG_NAMES, RobotDescription, load_robot
@@ -181,6 +182,16 @@ class RobotModel:
         self._adc_max = (1 << self.robot.adc_bits) - 1
         self._cal_lo = [lo + 0.5 for lo, _ in self._cal]  # + 0.5: int() then rounds
         self._cal_span = [span for _, span in self._cal]
+        # Whether a reading can leave 0..adc_max at all: the strokes stay within 0..1
+        # (integrate_strokes clamps them) and the noise within the table's extremes, so with
+        # the calibration well inside the converter's range (1 count of margin for rounding)
+        # sense() skips the clamp.
+        ends = [(lo, lo + span) for lo, span in zip(self._cal_lo, self._cal_span, strict=True)]
+        lowest = min(min(e) for e in ends)
+        highest = max(max(e) for e in ends)
+        self._may_clip = (
+            lowest + min(table) - 1.0 < 0.0 or highest + max(table) + 1.0 > self._adc_max
+        )
         self._body_mass = MASS_KG - 4 * LEG_MASS_KG
         self._cog_k = 0.5 * LEG_MASS_KG / MASS_KG  # the hips are symmetric: they sum to 0
         self._feet = self._foot_positions()
@@ -317,14 +328,15 @@ class RobotModel:
     def sense(self) -> tuple[tuple[int, ...], int]:
         """Raw A/D counts by A/D channel (16) and the 12 digital-input bits."""
         i = self._noise_i
-        # int(lo + x * span + n) per channel, as C-level maps (the products commute exactly)
-        raw = tuple(map(int, map(
+        # int(lo + x * span + n) per channel, as C-level maps (the products commute exactly;
+        # math.trunc is int() on a float, without the type call)
+        raw = tuple(map(trunc, map(
             add, map(add, self._cal_lo, map(mul, self.strokes, self._cal_span)),
             self._noise[i : i + N_CH],
         )))
         self._noise_i = (i + self._noise_stride) % self._noise_n
         top = self._adc_max
-        if min(raw) < 0 or max(raw) > top:
+        if self._may_clip and (min(raw) < 0 or max(raw) > top):
             raw = tuple([0 if v < 0 else top if v > top else v for v in raw])
         order = self._adc_order
         adc = raw if order is None else tuple([raw[k] for k in order])
