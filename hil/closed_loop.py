@@ -52,6 +52,22 @@ class SimState(NamedTuple):
     di: int
 
 
+class _Sample:
+    """A :class:`SimState` refilled in place every tick, for runs that keep no sample.
+
+    The controller reads a sample's fields during :meth:`Controller.command` and keeps
+    none of it, so without ``on_step`` one object serves every tick (no allocation).
+    """
+
+    __slots__ = ("adc", "di", "sample_seq", "t_us")
+
+    def __init__(self) -> None:
+        self.sample_seq = 0
+        self.t_us = 0
+        self.adc: tuple[int, ...] = ()
+        self.di = 0
+
+
 @dataclass(frozen=True)
 class RunResult:
     """The outcome of one closed-loop run.
@@ -233,13 +249,17 @@ def run(
     learner = ctrl.learner
     q_trace: list[list[float]] = []  # Q(IW, ·) after each learning step
     grid_trace: list[tuple[int, ...]] = []
+    sample = _Sample()
     while k != max_ticks:
-        adc, di = sense()
-        state = SimState(k, t, adc, di)
         if on_step is None:
-            cmd = command(state)
+            sample.adc, sample.di = sense()
+            sample.sample_seq = k
+            sample.t_us = t
+            cmd = command(sample)
             res = None
         else:
+            adc, di = sense()
+            state = SimState(k, t, adc, di)
             res = step(state)
             cmd = res.command
         cpp_fired = cpp.fired

@@ -69,6 +69,7 @@ SNAP_TAN = 0.02
 FREE_LEVER_M = 0.5  #: lever used when fewer than two feet touch: the body falls freely
 _TRIANGLES = ((0, 1, 2), (0, 1, 3), (0, 2, 3), (1, 2, 3))
 _FALL_TAN = math.tan(math.radians(FALL_TILT_DEG))
+_FALL_TAN2 = _FALL_TAN * _FALL_TAN
 
 
 def support_plane(
@@ -429,15 +430,21 @@ class Body:
                 if d > pen:
                     pen = d
             drop = (z + a * cx + b * cy) - (tz + ta * cx + tb * cy)
-            turn = math.hypot(ta - a, tb - b)
-            if pen > 1e-6 and self.tip_rate > 0.0 and turn > SNAP_TAN:
+            pushing = pen > 1e-6
+            # the turn onto the resting plane, when it matters (it is the same value below)
+            turn = -1.0
+            lifts = False
+            if pushing and self.tip_rate > 0.0:
+                turn = math.hypot(ta - a, tb - b)
+                lifts = turn > SNAP_TAN
+            if lifts:
                 # A leg pushing while the body tips lifts it out of the ground; it does not
                 # carry it at once onto a resting plane far from its attitude (through a
                 # lifted foot): the tip goes on from the lifted pose.
                 z += pen
                 self.z = z
                 drop -= pen
-            if (pen > 1e-6 and not (self.tip_rate > 0.0 and turn > SNAP_TAN)) or drop <= 1e-5:
+            if (pushing and not lifts) or drop <= 1e-5:
                 # A leg pushes (or the body is at rest): it follows the feet at once.
                 if self.tip_rate > 0.0:
                     self._impact(ta - a, tb - b)
@@ -448,7 +455,7 @@ class Body:
                 lever = self._lever(cx, cy)
                 self.tip_rate += G / h * (self.tip_angle + lever / h) * dt
                 step = self.tip_rate * dt
-                dist = math.hypot(ta - a, tb - b) + drop / h
+                dist = (turn if turn >= 0.0 else math.hypot(ta - a, tb - b)) + drop / h
                 if step >= dist:
                     self._impact(ta - a, tb - b)
                     self.z, self.a, self.b = tz, ta, tb
@@ -459,7 +466,7 @@ class Body:
                     self.z = z + f * (tz - z)
                     self.a = a + f * (ta - a)
                     self.b = b + f * (tb - b)
-        if self.a * self.a + self.b * self.b > _FALL_TAN * _FALL_TAN:
+        if self.a * self.a + self.b * self.b > _FALL_TAN2:
             self.falls += 1
             self.impact = 0.0
             self.settle_level(feet, cog)

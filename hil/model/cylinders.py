@@ -86,11 +86,12 @@ def integrate_strokes(
     """
     sqrt = math.sqrt
     cap = MAX_ASSIST * MAX_ASSIST
+    creep = CREEP_PER_LOAD
     for k, (u, s, load) in enumerate(zip(drive, strokes, loads, strict=True)):
         if u == 0.0:
             # locked: creeps in the direction of its load (none: the stroke stays put)
             if load:
-                s -= CREEP_PER_LOAD * load * dt
+                s -= creep * load * dt
                 strokes[k] = 0.0 if s < 0.0 else 1.0 if s > 1.0 else s
         elif u > 0.0:
             opp = load + friction[k]

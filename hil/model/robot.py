@@ -147,7 +147,7 @@ class RobotModel:
             va, vb, vg, vd = self._valves[i]
             self._fk.append((va, vb, vg, vd, (
                 geo.front,
-                -1.0 if geo.front else 1.0,
+                self._left[i],
                 geo.thigh,
                 geo.shank,
                 geo.foot,
@@ -160,8 +160,9 @@ class RobotModel:
                 geo.hip_roll_mid - 0.5 * geo.hip_roll_range,
                 geo.hip_roll_range,
                 HIP_X_M if geo.front else -HIP_X_M,
-                1.0 if self._left[i] else -1.0,
             )))
+        #: per channel: the load (extend sense) and the friction of the substep (_set_loads);
+        #: δ's load and α's and β's friction are always 0.0
         self._loads = [0.0] * N_CH
         self._fric = [0.0] * N_CH
         #: per leg: the valve channels of α β γ δ and whether it is a front leg
@@ -207,18 +208,26 @@ class RobotModel:
         out = []
         hip_y = HIP_Y_M
         for va, vb, vg, vd, k in self._fk:
-            front, sign, thigh, shank, foot, p0, pr, kn0, knr, an0, anr, r0, rr, hx, side = k
+            front, left, thigh, shank, foot, p0, pr, kn0, knr, an0, anr, r0, rr, hx = k
             g = s[vg] if front else 1.0 - s[vg]
             pitch = p0 + g * pr
-            hk = 0.5 * (kn0 + s[vb] * knr) * sign
-            ha = 0.5 * (an0 + s[va] * anr) * sign
-            a1 = pitch + hk
-            a2 = pitch - hk
-            a3 = pitch + ha
+            hk = 0.5 * (kn0 + s[vb] * knr)
+            ha = 0.5 * (an0 + s[va] * anr)
+            # foot_position's ``sign * 0.5 * bend`` (sign -1 for a front leg) as the sign of
+            # the sum: negating is exact, so this is the same arithmetic without the products
+            if front:
+                a1 = pitch - hk
+                a2 = pitch + hk
+                a3 = pitch - ha
+            else:
+                a1 = pitch + hk
+                a2 = pitch - hk
+                a3 = pitch + ha
             fx = thigh * sin(a1) + shank * sin(a2) + foot * sin(a3)
             down = thigh * cos(a1) + shank * cos(a2) + foot * cos(a3)
             roll = r0 + s[vd] * rr
-            out.append((hx + fx, (hip_y + down * sin(roll)) * side, -down * cos(roll)))
+            lateral = hip_y + down * sin(roll)
+            out.append((hx + fx, lateral if left else -lateral, -down * cos(roll)))
         return out
 
     def _cog(self, feet: list[tuple[float, float, float]]) -> tuple[float, float]:
@@ -265,9 +274,7 @@ class RobotModel:
                 loads[vg] = 0.0
                 fric[vg] = AIR_FRICTION
                 fric[vd] = AIR_FRICTION
-            loads[vd] = 0.0
-            fric[va] = 0.0
-            fric[vb] = 0.0
+            # (loads[vd], fric[va] and fric[vb] are always 0.0: __init__ sets them once)
 
     def _update_tilt(self, dt: float) -> None:
         b = self.body
