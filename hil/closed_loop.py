@@ -235,7 +235,6 @@ def run(
     # dataclass is slow); ``keep`` holds the objects so that their ids stay theirs.
     drive_of_id: dict[int, float] = {}
     keep: list[Valve] = []
-    drive_get = drive_of_id.__getitem__
     codes = bytearray()  # 4 codes per tick (int8 0..8)
     fired = bytearray()  # 1 per tick
     fires = 0
@@ -271,7 +270,7 @@ def run(
             if fires == max_fires:
                 break
         try:
-            drive = list(map(drive_get, map(id, cmd)))
+            drive = [drive_of_id[id(v)] for v in cmd]
         except KeyError:
             for v in cmd:
                 if id(v) not in drive_of_id:
@@ -280,7 +279,7 @@ def run(
                         raise ClosedLoopError(f"valve {v} drives {u!r}, outside -1..1") from None
                     keep.append(v)
                     drive_of_id[id(v)] = u
-            drive = list(map(drive_get, map(id, cmd)))
+            drive = [drive_of_id[id(v)] for v in cmd]
         t += tick_us
         advance(t, drive)
         codes.extend(ctrl.codes)

@@ -36,6 +36,8 @@ from gateway.robot import N_VALVES, RobotDescription
 __all__ = ["Controller", "SensorState", "StepResult"]
 
 _SEQ_MOD = 1 << 32
+_SEQ_HALF = _SEQ_MOD // 2
+_LOCK = ValveMode.LOCK  #: an enum member looked up once (the lookup is slow in the hot path)
 
 
 class SensorState(Protocol):
@@ -298,7 +300,7 @@ class Controller:
             dt = 1
         else:
             jump = (seq - last) % _SEQ_MOD
-            if jump == 0 or jump >= _SEQ_MOD // 2:
+            if jump == 0 or jump >= _SEQ_HALF:
                 raise ControllerError(
                     f"sample_seq {seq} after {last}: samples must move forward"
                     " (call reset() after a device restart)"
@@ -335,7 +337,7 @@ class Controller:
         # ---- the four Subsumption objects
         outs = self._outs
         stall_move = self._stall_move
-        lock = ValveMode.LOCK
+        lock = _LOCK
 
         codes: list[int] = []
         walk = 0

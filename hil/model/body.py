@@ -103,7 +103,7 @@ def support_plane(
     e = _EPS_BARY
     best = -1
     best_z = 0.0
-    bw = (0.0, 0.0, 0.0)
+    w1 = w2 = w3 = 0.0  # the best triangle's barycentric weights
     ax = x1 - x0
     ay = y1 - y0
     qx = cx - x0
@@ -119,7 +119,7 @@ def support_plane(
         if not (l1 < e or l2 < e or l3 < e):
             best = 0
             best_z = l1 * r0 + l2 * r1 + l3 * r2
-            bw = (l1, l2, l3)
+            w1, w2, w3 = l1, l2, l3
     # (0, 1, 3)
     bx = x3 - x0
     by = y3 - y0
@@ -133,7 +133,7 @@ def support_plane(
             if best < 0 or zc > best_z:
                 best = 1
                 best_z = zc
-                bw = (l1, l2, l3)
+                w1, w2, w3 = l1, l2, l3
     # (0, 2, 3)
     ax = x2 - x0
     ay = y2 - y0
@@ -147,7 +147,7 @@ def support_plane(
             if best < 0 or zc > best_z:
                 best = 2
                 best_z = zc
-                bw = (l1, l2, l3)
+                w1, w2, w3 = l1, l2, l3
     # (1, 2, 3)
     ax = x2 - x1
     ay = y2 - y1
@@ -164,7 +164,7 @@ def support_plane(
             zc = l1 * r1 + l2 * r2 + l3 * r3
             if best < 0 or zc > best_z:
                 best = 3
-                bw = (l1, l2, l3)
+                w1, w2, w3 = l1, l2, l3
     if best < 0:
         return None
     i, j, k = _TRIANGLES[best]
@@ -180,7 +180,7 @@ def support_plane(
     det = ax * by - bx * ay
     a = (az * by - bz * ay) / det
     b = (ax * bz - bx * az) / det
-    return (r1 - a * x1 - b * y1, a, b, best, bw[0], bw[1], bw[2])
+    return (r1 - a * x1 - b * y1, a, b, best, w1, w2, w3)
 
 
 def triangle_margin(px: list[float], py: list[float], cx: float, cy: float) -> float:

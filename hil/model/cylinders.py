@@ -87,21 +87,26 @@ def integrate_strokes(
     sqrt = math.sqrt
     cap = MAX_ASSIST * MAX_ASSIST
     creep = CREEP_PER_LOAD
-    for k, (u, s, load) in enumerate(zip(drive, strokes, loads, strict=True)):
+    if not len(drive) == len(loads) == len(strokes):
+        raise ValueError("strokes, drive and loads must have the same length")
+    # indexed, not zipped: CPython 3.11 runs an indexed loop over lists faster
+    for k in range(len(strokes)):
+        u = drive[k]
         if u == 0.0:
             # locked: creeps in the direction of its load (none: the stroke stays put)
+            load = loads[k]
             if load:
-                s -= creep * load * dt
+                s = strokes[k] - creep * load * dt
                 strokes[k] = 0.0 if s < 0.0 else 1.0 if s > 1.0 else s
         elif u > 0.0:
-            opp = load + friction[k]
+            opp = loads[k] + friction[k]
             if opp < u:
                 q = 1.0 - opp / u
-                s += v_free[k] * u * sqrt(q if q < cap else cap) * dt
+                s = strokes[k] + v_free[k] * u * sqrt(q if q < cap else cap) * dt
                 strokes[k] = 0.0 if s < 0.0 else 1.0 if s > 1.0 else s
         else:
-            opp = friction[k] - load
+            opp = friction[k] - loads[k]
             if opp < -u:
                 q = 1.0 + opp / u
-                s += v_free[k] * u * sqrt(q if q < cap else cap) * dt
+                s = strokes[k] + v_free[k] * u * sqrt(q if q < cap else cap) * dt
                 strokes[k] = 0.0 if s < 0.0 else 1.0 if s > 1.0 else s

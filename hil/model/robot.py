@@ -24,7 +24,6 @@ import random
 from collections.abc import Sequence
 from dataclasses import dataclass
 from math import trunc
-from operator import add, mul
 
 from gateway.robot import LEG_NAMES, RobotDescription, load_robot
 from hil.exceptions import ModelError
@@ -335,12 +334,14 @@ class RobotModel:
     def sense(self) -> tuple[tuple[int, ...], int]:
         """Raw A/D counts by A/D channel (16) and the 12 digital-input bits."""
         i = self._noise_i
-        # int(lo + x * span + n) per channel, as C-level maps (the products commute exactly;
-        # math.trunc is int() on a float, without the type call)
-        raw = tuple(map(trunc, map(
-            add, map(add, self._cal_lo, map(mul, self.strokes, self._cal_span)),
-            self._noise[i : i + N_CH],
-        )))
+        # int(lo + x * span + n) per channel (math.trunc is int() of a float, without the
+        # type call)
+        raw = tuple([
+            trunc(lo + x * span + n)
+            for lo, span, x, n in zip(
+                self._cal_lo, self._cal_span, self.strokes, self._noise[i : i + N_CH], strict=True
+            )
+        ])
         self._noise_i = (i + self._noise_stride) % self._noise_n
         top = self._adc_max
         if self._may_clip and (min(raw) < 0 or max(raw) > top):
