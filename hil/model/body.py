@@ -474,7 +474,8 @@ class Body:
         self._contacts(sp if self.supported else None)
         self._progress(feet, dt)
         if self.impact > 0.0:
-            self.impact *= max(0.0, 1.0 - dt / 0.06)
+            decay = 1.0 - dt / 0.06
+            self.impact *= decay if decay > 0.0 else 0.0  # max(0.0, decay), without the call
 
     def settle_level(
         self, feet: list[tuple[float, float, float]], cog: tuple[float, float]
@@ -505,7 +506,10 @@ class Body:
         fx = self._fx
         fy = self._fy
         r = self._r
-        idx = [i for i in range(4) if z + a * fx[i] + b * fy[i] - r[i] <= CONTACT_TOL_M]
+        idx = []
+        for i in range(4):
+            if z + a * fx[i] + b * fy[i] - r[i] <= CONTACT_TOL_M:
+                idx.append(i)
         if len(idx) < 2:
             return FREE_LEVER_M
         # Of the pairs of contact feet, the hinge is the one the COG lies farthest beyond.
