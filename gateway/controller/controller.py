@@ -339,7 +339,7 @@ class Controller:
         stall_move = self._stall_move
         lock = _LOCK
 
-        codes: list[int] = []
+        codes = [0, 0, 0, 0]
         walk = 0
         assist = False
         for i, sub, ex, ctx, cal, counts in self._hot:
@@ -372,7 +372,7 @@ class Controller:
             # the table 6.1 code, as _leg_observation gives it
             prog = ex.program
             code = 0 if prog is None or sub.active is None else prog.tag
-            codes.append(code)
+            codes[i] = code
             counts[code] += 1
             if 1 <= code <= 4:
                 walk += 1

@@ -349,12 +349,9 @@ class Body:
         fx = self._fx
         fy = self._fy
         r = self._r
-        n = 0
         contact = self.contact
         for i in range(4):
-            c = z + a * fx[i] + b * fy[i] - r[i] <= CONTACT_TOL_M
-            contact[i] = c
-            n += c
+            contact[i] = z + a * fx[i] + b * fy[i] - r[i] <= CONTACT_TOL_M
         share = self.share
         if sp is not None and self.supported:
             share[0] = share[1] = share[2] = share[3] = 0.0
@@ -363,6 +360,7 @@ class Body:
             share[j] = sp[5]
             share[k] = sp[6]
         else:
+            n = contact.count(True)
             w = 1.0 / n if n else 0.0
             for i in range(4):
                 share[i] = w if contact[i] else 0.0
