@@ -94,6 +94,8 @@ def against(ref: str, rounds: int) -> None:
 
 
 def this_tree(rounds: int) -> None:
+    # this tree's modules, not an installed (editable) copy of another worktree's
+    sys.path.insert(0, str(ROOT))
     from hil.closed_loop import run
 
     run("flat", duration_s=5.0, seed=0)  # warm up imports and caches

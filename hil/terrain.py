@@ -139,6 +139,8 @@ class UnevenGround(Terrain):
         self.per_cell = per_cell
         self.strip_m = strip_m
         self._cells: dict[int, tuple[Obstacle, ...]] = {}
+        #: each cell's obstacles as plain (x0, x1, y0, y1, h) tuples, for :meth:`height`
+        self._boxes: dict[int, tuple[tuple[float, float, float, float, float], ...]] = {}
 
     def _cell(self, k: int) -> tuple[Obstacle, ...]:
         cell = self._cells.get(k)
@@ -165,9 +167,23 @@ class UnevenGround(Terrain):
     def height(self, x: float, y: float) -> float:
         k = math.floor(x / _CELL_M)
         h = 0.0
+        edge = _EDGE_M
+        boxes = self._boxes
         for kk in (k - 1, k, k + 1):
-            for o in self._cells.get(kk) or self._cell(kk):
-                v = o.height(x, y)
+            cell = boxes.get(kk)
+            if cell is None:
+                cell = boxes[kk] = tuple((o.x0, o.x1, o.y0, o.y1, o.h) for o in self._cell(kk))
+            for x0, x1, y0, y1, oh in cell:
+                # Obstacle.height inline (the hot path of the uneven ground); an obstacle
+                # farther than the carpet's drape along x gives 0.0, which never raises h
+                dx = x0 - x if x < x0 else x - x1 if x > x1 else 0.0
+                if dx >= edge:
+                    continue
+                dy = y0 - y if y < y0 else y - y1 if y > y1 else 0.0
+                d = dx if dx > dy else dy
+                if d >= edge:
+                    continue
+                v = oh * (1.0 - d / edge)
                 if v > h:
                     h = v
         return h
