@@ -52,6 +52,22 @@ class SimState(NamedTuple):
     di: int
 
 
+class _Sample:
+    """A :class:`SimState` refilled in place every tick, for runs that keep no sample.
+
+    The controller reads a sample's fields during :meth:`Controller.command` and keeps
+    none of it, so without ``on_step`` one object serves every tick (no allocation).
+    """
+
+    __slots__ = ("adc", "di", "sample_seq", "t_us")
+
+    def __init__(self) -> None:
+        self.sample_seq = 0
+        self.t_us = 0
+        self.adc: tuple[int, ...] = ()
+        self.di = 0
+
+
 @dataclass(frozen=True)
 class RunResult:
     """The outcome of one closed-loop run.
@@ -219,27 +235,30 @@ def run(
     # dataclass is slow); ``keep`` holds the objects so that their ids stay theirs.
     drive_of_id: dict[int, float] = {}
     keep: list[Valve] = []
-    drive_get = drive_of_id.__getitem__
     codes = bytearray()  # 4 codes per tick (int8 0..8)
     fired = bytearray()  # 1 per tick
     fires = 0
     t = 0
     k = 0
     sense = model.sense
-    advance = model.advance
+    advance = model.advance_unchecked  # each valve's drive is checked once, below
     step = ctrl.step
     command = ctrl.command
     cpp = ctrl.cpp
     learner = ctrl.learner
     q_trace: list[list[float]] = []  # Q(IW, ·) after each learning step
     grid_trace: list[tuple[int, ...]] = []
+    sample = _Sample()
     while k != max_ticks:
-        adc, di = sense()
-        state = SimState(k, t, adc, di)
         if on_step is None:
-            cmd = command(state)
+            sample.adc, sample.di = sense()
+            sample.sample_seq = k
+            sample.t_us = t
+            cmd = command(sample)
             res = None
         else:
+            adc, di = sense()
+            state = SimState(k, t, adc, di)
             res = step(state)
             cmd = res.command
         cpp_fired = cpp.fired
@@ -251,13 +270,16 @@ def run(
             if fires == max_fires:
                 break
         try:
-            drive = list(map(drive_get, map(id, cmd)))
+            drive = [drive_of_id[id(v)] for v in cmd]
         except KeyError:
             for v in cmd:
                 if id(v) not in drive_of_id:
+                    u = _SIGN[v.mode] * v.duty
+                    if not -1.0 <= u <= 1.0:
+                        raise ClosedLoopError(f"valve {v} drives {u!r}, outside -1..1") from None
                     keep.append(v)
-                    drive_of_id[id(v)] = _SIGN[v.mode] * v.duty
-            drive = list(map(drive_get, map(id, cmd)))
+                    drive_of_id[id(v)] = u
+            drive = [drive_of_id[id(v)] for v in cmd]
         t += tick_us
         advance(t, drive)
         codes.extend(ctrl.codes)

@@ -36,6 +36,8 @@ from gateway.robot import N_VALVES, RobotDescription
 __all__ = ["Controller", "SensorState", "StepResult"]
 
 _SEQ_MOD = 1 << 32
+_SEQ_HALF = _SEQ_MOD // 2
+_LOCK = ValveMode.LOCK  #: an enum member looked up once (the lookup is slow in the hot path)
 
 
 class SensorState(Protocol):
@@ -179,6 +181,14 @@ class Controller:
         )
         #: per leg (LF, RF, LB, RB), ticks per table 6.1 code (index = code)
         self.leg_counts: tuple[list[int], ...] = tuple([0] * 9 for _ in self.legs)
+        #: per leg, what :meth:`command` reads: index, Subsumption, its executor, context,
+        #: calibration (``_LegIO.cal``) and code counts, gathered once (the hot path)
+        self._hot = tuple(
+            (i, sub, sub.executor, ctx, io.cal, counts)
+            for i, (sub, ctx, io, counts) in enumerate(
+                zip(self.legs, self.contexts, self._io, self.leg_counts, strict=True)
+            )
+        )
         self._cycle_walk = 0
         self._cycle_total = 0
         self._cycle_assist = False
@@ -290,7 +300,7 @@ class Controller:
             dt = 1
         else:
             jump = (seq - last) % _SEQ_MOD
-            if jump == 0 or jump >= _SEQ_MOD // 2:
+            if jump == 0 or jump >= _SEQ_HALF:
                 raise ControllerError(
                     f"sample_seq {seq} after {last}: samples must move forward"
                     " (call reset() after a device restart)"
@@ -327,15 +337,13 @@ class Controller:
         # ---- the four Subsumption objects
         outs = self._outs
         stall_move = self._stall_move
-        lock = ValveMode.LOCK
+        lock = _LOCK
 
-        codes: list[int] = []
+        codes = [0, 0, 0, 0]
         walk = 0
         assist = False
-        for i, (sub, ctx, io, counts) in enumerate(
-            zip(self.legs, self.contexts, self._io, self.leg_counts, strict=True)
-        ):
-            ia, ib, ig, id_, ma, mb, mg, md, ka, kb, kg, kd, p0, p1, foot = io.cal
+        for i, sub, ex, ctx, cal, counts in self._hot:
+            ia, ib, ig, id_, ma, mb, mg, md, ka, kb, kg, kd, p0, p1, foot = cal
             a = (adc[ia] - ma) * ka
             b = (adc[ib] - mb) * kb
             g = (adc[ig] - mg) * kg
@@ -362,9 +370,9 @@ class Controller:
             outs[i] = sub.step(ctx, now)
 
             # the table 6.1 code, as _leg_observation gives it
-            prog = sub.executor.program
+            prog = ex.program
             code = 0 if prog is None or sub.active is None else prog.tag
-            codes.append(code)
+            codes[i] = code
             counts[code] += 1
             if 1 <= code <= 4:
                 walk += 1

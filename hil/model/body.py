@@ -69,6 +69,7 @@ SNAP_TAN = 0.02
 FREE_LEVER_M = 0.5  #: lever used when fewer than two feet touch: the body falls freely
 _TRIANGLES = ((0, 1, 2), (0, 1, 3), (0, 2, 3), (1, 2, 3))
 _FALL_TAN = math.tan(math.radians(FALL_TILT_DEG))
+_FALL_TAN2 = _FALL_TAN * _FALL_TAN
 
 
 def support_plane(
@@ -102,7 +103,7 @@ def support_plane(
     e = _EPS_BARY
     best = -1
     best_z = 0.0
-    bw = (0.0, 0.0, 0.0)
+    w1 = w2 = w3 = 0.0  # the best triangle's barycentric weights
     ax = x1 - x0
     ay = y1 - y0
     qx = cx - x0
@@ -118,7 +119,7 @@ def support_plane(
         if not (l1 < e or l2 < e or l3 < e):
             best = 0
             best_z = l1 * r0 + l2 * r1 + l3 * r2
-            bw = (l1, l2, l3)
+            w1, w2, w3 = l1, l2, l3
     # (0, 1, 3)
     bx = x3 - x0
     by = y3 - y0
@@ -132,7 +133,7 @@ def support_plane(
             if best < 0 or zc > best_z:
                 best = 1
                 best_z = zc
-                bw = (l1, l2, l3)
+                w1, w2, w3 = l1, l2, l3
     # (0, 2, 3)
     ax = x2 - x0
     ay = y2 - y0
@@ -146,7 +147,7 @@ def support_plane(
             if best < 0 or zc > best_z:
                 best = 2
                 best_z = zc
-                bw = (l1, l2, l3)
+                w1, w2, w3 = l1, l2, l3
     # (1, 2, 3)
     ax = x2 - x1
     ay = y2 - y1
@@ -163,7 +164,7 @@ def support_plane(
             zc = l1 * r1 + l2 * r2 + l3 * r3
             if best < 0 or zc > best_z:
                 best = 3
-                bw = (l1, l2, l3)
+                w1, w2, w3 = l1, l2, l3
     if best < 0:
         return None
     i, j, k = _TRIANGLES[best]
@@ -179,7 +180,7 @@ def support_plane(
     det = ax * by - bx * ay
     a = (az * by - bz * ay) / det
     b = (ax * bz - bx * az) / det
-    return (r1 - a * x1 - b * y1, a, b, best, bw[0], bw[1], bw[2])
+    return (r1 - a * x1 - b * y1, a, b, best, w1, w2, w3)
 
 
 def triangle_margin(px: list[float], py: list[float], cx: float, cy: float) -> float:
@@ -348,12 +349,9 @@ class Body:
         fx = self._fx
         fy = self._fy
         r = self._r
-        n = 0
         contact = self.contact
         for i in range(4):
-            c = z + a * fx[i] + b * fy[i] - r[i] <= CONTACT_TOL_M
-            contact[i] = c
-            n += c
+            contact[i] = z + a * fx[i] + b * fy[i] - r[i] <= CONTACT_TOL_M
         share = self.share
         if sp is not None and self.supported:
             share[0] = share[1] = share[2] = share[3] = 0.0
@@ -362,6 +360,7 @@ class Body:
             share[j] = sp[5]
             share[k] = sp[6]
         else:
+            n = contact.count(True)
             w = 1.0 / n if n else 0.0
             for i in range(4):
                 share[i] = w if contact[i] else 0.0
@@ -429,15 +428,21 @@ class Body:
                 if d > pen:
                     pen = d
             drop = (z + a * cx + b * cy) - (tz + ta * cx + tb * cy)
-            turn = math.hypot(ta - a, tb - b)
-            if pen > 1e-6 and self.tip_rate > 0.0 and turn > SNAP_TAN:
+            pushing = pen > 1e-6
+            # the turn onto the resting plane, when it matters (it is the same value below)
+            turn = -1.0
+            lifts = False
+            if pushing and self.tip_rate > 0.0:
+                turn = math.hypot(ta - a, tb - b)
+                lifts = turn > SNAP_TAN
+            if lifts:
                 # A leg pushing while the body tips lifts it out of the ground; it does not
                 # carry it at once onto a resting plane far from its attitude (through a
                 # lifted foot): the tip goes on from the lifted pose.
                 z += pen
                 self.z = z
                 drop -= pen
-            if (pen > 1e-6 and not (self.tip_rate > 0.0 and turn > SNAP_TAN)) or drop <= 1e-5:
+            if (pushing and not lifts) or drop <= 1e-5:
                 # A leg pushes (or the body is at rest): it follows the feet at once.
                 if self.tip_rate > 0.0:
                     self._impact(ta - a, tb - b)
@@ -448,7 +453,7 @@ class Body:
                 lever = self._lever(cx, cy)
                 self.tip_rate += G / h * (self.tip_angle + lever / h) * dt
                 step = self.tip_rate * dt
-                dist = math.hypot(ta - a, tb - b) + drop / h
+                dist = (turn if turn >= 0.0 else math.hypot(ta - a, tb - b)) + drop / h
                 if step >= dist:
                     self._impact(ta - a, tb - b)
                     self.z, self.a, self.b = tz, ta, tb
@@ -459,7 +464,7 @@ class Body:
                     self.z = z + f * (tz - z)
                     self.a = a + f * (ta - a)
                     self.b = b + f * (tb - b)
-        if self.a * self.a + self.b * self.b > _FALL_TAN * _FALL_TAN:
+        if self.a * self.a + self.b * self.b > _FALL_TAN2:
             self.falls += 1
             self.impact = 0.0
             self.settle_level(feet, cog)
@@ -467,7 +472,8 @@ class Body:
         self._contacts(sp if self.supported else None)
         self._progress(feet, dt)
         if self.impact > 0.0:
-            self.impact *= max(0.0, 1.0 - dt / 0.06)
+            decay = 1.0 - dt / 0.06
+            self.impact *= decay if decay > 0.0 else 0.0  # max(0.0, decay), without the call
 
     def settle_level(
         self, feet: list[tuple[float, float, float]], cog: tuple[float, float]
@@ -498,7 +504,10 @@ class Body:
         fx = self._fx
         fy = self._fy
         r = self._r
-        idx = [i for i in range(4) if z + a * fx[i] + b * fy[i] - r[i] <= CONTACT_TOL_M]
+        idx = []
+        for i in range(4):
+            if z + a * fx[i] + b * fy[i] - r[i] <= CONTACT_TOL_M:
+                idx.append(i)
         if len(idx) < 2:
             return FREE_LEVER_M
         # Of the pairs of contact feet, the hinge is the one the COG lies farthest beyond.

@@ -23,6 +23,7 @@ import math
 import random
 from collections.abc import Sequence
 from dataclasses import dataclass
+from math import trunc
 
 from gateway.robot import LEG_NAMES, RobotDescription, load_robot
 from hil.exceptions import ModelError
@@ -145,7 +146,7 @@ class RobotModel:
             va, vb, vg, vd = self._valves[i]
             self._fk.append((va, vb, vg, vd, (
                 geo.front,
-                -1.0 if geo.front else 1.0,
+                self._left[i],
                 geo.thigh,
                 geo.shank,
                 geo.foot,
@@ -158,8 +159,9 @@ class RobotModel:
                 geo.hip_roll_mid - 0.5 * geo.hip_roll_range,
                 geo.hip_roll_range,
                 HIP_X_M if geo.front else -HIP_X_M,
-                1.0 if self._left[i] else -1.0,
             )))
+        #: per channel: the load (extend sense) and the friction of the substep (_set_loads);
+        #: δ's load and α's and β's friction are always 0.0
         self._loads = [0.0] * N_CH
         self._fric = [0.0] * N_CH
         #: per leg: the valve channels of α β γ δ and whether it is a front leg
@@ -180,6 +182,16 @@ class RobotModel:
         self._adc_max = (1 << self.robot.adc_bits) - 1
         self._cal_lo = [lo + 0.5 for lo, _ in self._cal]  # + 0.5: int() then rounds
         self._cal_span = [span for _, span in self._cal]
+        # Whether a reading can leave 0..adc_max at all: the strokes stay within 0..1
+        # (integrate_strokes clamps them) and the noise within the table's extremes, so with
+        # the calibration well inside the converter's range (1 count of margin for rounding)
+        # sense() skips the clamp.
+        ends = [(lo, lo + span) for lo, span in zip(self._cal_lo, self._cal_span, strict=True)]
+        lowest = min(min(e) for e in ends)
+        highest = max(max(e) for e in ends)
+        self._may_clip = (
+            lowest + min(table) - 1.0 < 0.0 or highest + max(table) + 1.0 > self._adc_max
+        )
         self._body_mass = MASS_KG - 4 * LEG_MASS_KG
         self._cog_k = 0.5 * LEG_MASS_KG / MASS_KG  # the hips are symmetric: they sum to 0
         self._feet = self._foot_positions()
@@ -195,29 +207,27 @@ class RobotModel:
         out = []
         hip_y = HIP_Y_M
         for va, vb, vg, vd, k in self._fk:
-            front, sign, thigh, shank, foot, p0, pr, kn0, knr, an0, anr, r0, rr, hx, side = k
+            front, left, thigh, shank, foot, p0, pr, kn0, knr, an0, anr, r0, rr, hx = k
             g = s[vg] if front else 1.0 - s[vg]
             pitch = p0 + g * pr
-            hk = 0.5 * (kn0 + s[vb] * knr) * sign
-            ha = 0.5 * (an0 + s[va] * anr) * sign
-            a1 = pitch + hk
-            a2 = pitch - hk
-            a3 = pitch + ha
+            hk = 0.5 * (kn0 + s[vb] * knr)
+            ha = 0.5 * (an0 + s[va] * anr)
+            # foot_position's ``sign * 0.5 * bend`` (sign -1 for a front leg) as the sign of
+            # the sum: negating is exact, so this is the same arithmetic without the products
+            if front:
+                a1 = pitch - hk
+                a2 = pitch + hk
+                a3 = pitch - ha
+            else:
+                a1 = pitch + hk
+                a2 = pitch - hk
+                a3 = pitch + ha
             fx = thigh * sin(a1) + shank * sin(a2) + foot * sin(a3)
             down = thigh * cos(a1) + shank * cos(a2) + foot * cos(a3)
             roll = r0 + s[vd] * rr
-            out.append((hx + fx, (hip_y + down * sin(roll)) * side, -down * cos(roll)))
+            lateral = hip_y + down * sin(roll)
+            out.append((hx + fx, lateral if left else -lateral, -down * cos(roll)))
         return out
-
-    def _feet_and_cog(self) -> tuple[list[tuple[float, float, float]], tuple[float, float]]:
-        """:meth:`_foot_positions` and :meth:`_cog` in one pass (the hot path)."""
-        feet = self._foot_positions()
-        f0, f1, f2, f3 = feet
-        k = self._cog_k
-        return feet, (
-            k * (f0[0] + f1[0] + f2[0] + f3[0]),
-            k * (f0[1] + f1[1] + f2[1] + f3[1]),
-        )
 
     def _cog(self, feet: list[tuple[float, float, float]]) -> tuple[float, float]:
         """COG in the body frame: the body's mass at the centre, each leg's at mid-leg."""
@@ -263,9 +273,7 @@ class RobotModel:
                 loads[vg] = 0.0
                 fric[vg] = AIR_FRICTION
                 fric[vd] = AIR_FRICTION
-            loads[vd] = 0.0
-            fric[va] = 0.0
-            fric[vb] = 0.0
+            # (loads[vd], fric[va] and fric[vb] are always 0.0: __init__ sets them once)
 
     def _update_tilt(self, dt: float) -> None:
         b = self.body
@@ -289,33 +297,57 @@ class RobotModel:
             raise ModelError(f"drive[{bad}] = {drive[bad]!r} is outside -1..1")
         if t_us < self.t_us:
             raise ModelError(f"time went back: advance to {t_us} µs, model is at {self.t_us} µs")
+        self.advance_unchecked(t_us, drive)
+
+    def advance_unchecked(self, t_us: int, drive: Sequence[float]) -> None:
+        """:meth:`advance` without its checks, for callers that guarantee them.
+
+        ``drive`` must be 16 values within -1..1 and ``t_us`` not before the model's time
+        (the in-process loop checks each valve's drive once, when it first sees it).
+        """
         remaining = (t_us - self.t_us) * 1e-6
         self.t_us = t_us
+        strokes = self.strokes
+        loads = self._loads
+        fric = self._fric
+        v_free = self._v_free
+        body = self.body
+        tilt_update = self.tilt.update
+        k = self._cog_k
+        atan = math.atan
         while remaining > 1e-9:
             dt = MAX_SUBSTEP_S if remaining > MAX_SUBSTEP_S else remaining
             remaining -= dt
             self._set_loads()
-            integrate_strokes(self.strokes, drive, self._loads, self._fric, self._v_free, dt)
-            feet, cog = self._feet_and_cog()
-            self._feet = feet
-            self.body.step(feet, cog, dt)
-            self._update_tilt(dt)
+            integrate_strokes(strokes, drive, loads, fric, v_free, dt)
+            # the feet and the COG (as :meth:`_cog` sums them, in one pass: the hot path)
+            self._feet = feet = self._foot_positions()
+            f0, f1, f2, f3 = feet
+            cog = (k * (f0[0] + f1[0] + f2[0] + f3[0]), k * (f0[1] + f1[1] + f2[1] + f3[1]))
+            body.step(feet, cog, dt)
+            # the tilt switches (:meth:`_update_tilt`, inline)
+            tilt_update(
+                atan(body.a), atan(body.b), body.vx, body.vy,
+                body.impact, body.impact_a, body.impact_b, dt,
+            )
 
     def sense(self) -> tuple[tuple[int, ...], int]:
         """Raw A/D counts by A/D channel (16) and the 12 digital-input bits."""
         i = self._noise_i
-        raw = [
-            int(lo + x * span + n)
+        # int(lo + x * span + n) per channel (math.trunc is int() of a float, without the
+        # type call)
+        raw = tuple([
+            trunc(lo + x * span + n)
             for lo, span, x, n in zip(
                 self._cal_lo, self._cal_span, self.strokes, self._noise[i : i + N_CH], strict=True
             )
-        ]
+        ])
         self._noise_i = (i + self._noise_stride) % self._noise_n
         top = self._adc_max
-        if min(raw) < 0 or max(raw) > top:
-            raw = [0 if v < 0 else top if v > top else v for v in raw]
+        if self._may_clip and (min(raw) < 0 or max(raw) > top):
+            raw = tuple([0 if v < 0 else top if v > top else v for v in raw])
         order = self._adc_order
-        adc = raw if order is None else [raw[k] for k in order]
+        adc = raw if order is None else tuple([raw[k] for k in order])
         di = self.tilt.state
         contact = self.body.contact
         bits = self._foot_bit
@@ -327,7 +359,7 @@ class RobotModel:
             di |= bits[2]
         if contact[3]:
             di |= bits[3]
-        return tuple(adc), di
+        return adc, di
 
     # ------------------------------------------------------------------ inspection
     @property
