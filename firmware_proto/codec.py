@@ -174,6 +174,11 @@ class FrameDecoder:
         self._last = (frame.session, frame.seq)
         return frame
 
+    @property
+    def between_frames(self) -> bool:
+        """No partial frame is buffered: what is fed next is decoded as by a new decoder."""
+        return not self._buf and not self._overflow
+
     def reset(self) -> None:
         """Forget a partial frame (e.g. after reopening the port); counters are kept."""
         self._buf.clear()

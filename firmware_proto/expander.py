@@ -75,6 +75,20 @@ class _Anchor:
 
 
 _DEFAULT_SAFE = safe_valves(tuple(ValveMode.LOCK for _ in range(16)))
+_DIGESTS: dict[int, tuple[tuple[Valve, ...], int]] = {}
+
+
+def _digest(valves: tuple[Valve, ...]) -> int:
+    """:func:`valve_digest`, remembered by the tuple's identity (decoded valve blocks are
+    interned, so the same outputs are the same tuple; the tuple is kept alive with it)."""
+    hit = _DIGESTS.get(id(valves))
+    if hit is not None and hit[0] is valves:
+        return hit[1]
+    digest = valve_digest(valves)
+    if len(_DIGESTS) >= 4096:
+        _DIGESTS.clear()
+    _DIGESTS[id(valves)] = (valves, digest)
+    return digest
 
 
 @dataclass
@@ -86,7 +100,8 @@ class StateExpander:
 
     history: int = 1024
     counters: ExpanderCounters = field(default_factory=ExpanderCounters)
-    _cmds: OrderedDict[int, tuple[tuple[Valve, ...], int]] = field(default_factory=OrderedDict)
+    #: the host's CMDs by header seq: their outputs (digests are computed when asked for)
+    _cmds: OrderedDict[int, tuple[Valve, ...]] = field(default_factory=OrderedDict)
     _configs: OrderedDict[int, tuple[Valve, ...]] = field(default_factory=OrderedDict)
     _safe: tuple[tuple[Valve, ...], int] = (_DEFAULT_SAFE, valve_digest(_DEFAULT_SAFE))
     _anchor: _Anchor | None = None
@@ -102,7 +117,7 @@ class StateExpander:
         """A frame the host sent (its CMDs and CONFIGs are what compact samples refer to)."""
         msg = frame.msg
         if isinstance(msg, Cmd):
-            self._cmds[frame.seq] = (msg.valves, valve_digest(msg.valves))
+            self._cmds[frame.seq] = msg.valves
             self._cmds.move_to_end(frame.seq)
             while len(self._cmds) > self.history:
                 self._cmds.popitem(last=False)
@@ -175,7 +190,7 @@ class StateExpander:
         self._cmd_time = (st.cmd_seq, st.cmd_t_us)
         if st.state in (DeviceState.SAFE, DeviceState.CONFIGURED):
             # there the applied outputs are the safe outputs by definition (spec.md 4)
-            self._safe = (st.applied, valve_digest(st.applied))
+            self._safe = (st.applied, _digest(st.applied))
         self._want_full = False
         self._since_request = None
 
@@ -217,7 +232,7 @@ class StateExpander:
             if known is None:
                 self._drop("unknown_cmd")
                 return None
-            applied, digest = known
+            applied, digest = known, _digest(known)
         if digest != c.digest:
             self._drop("digest_mismatch")
             return None

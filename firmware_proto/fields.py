@@ -56,12 +56,25 @@ def pack_valves(valves: tuple[Valve, ...]) -> bytes:
     return struct.pack("<I", modes) + bytes(v.duty for v in valves)
 
 
+#: Valve blocks already unpacked, by their 20 bytes: a stream repeats the same outputs
+#: from frame to frame, and one tuple per distinct block lets encoders cache by identity.
+_UNPACKED: dict[bytes, tuple[Valve, ...]] = {}
+_UNPACKED_LIMIT = 4096
+
+
 def unpack_valves(data: bytes) -> tuple[Valve, ...]:
-    """Inverse of :func:`pack_valves`; ``data`` is exactly 20 bytes."""
+    """Inverse of :func:`pack_valves`; ``data`` is exactly 20 bytes.
+
+    Equal blocks give the same (immutable) tuple object.
+    """
+    key = bytes(data[:20])
+    hit = _UNPACKED.get(key)
+    if hit is not None:
+        return hit
     (modes,) = struct.unpack_from("<I", data)
     table = _VALVES
     try:
-        return tuple(
+        out = tuple(
             [table[(modes >> (2 * i)) & 0x3][data[4 + i]] for i in range(N_VALVES)]
         )
     except IndexError:
@@ -73,6 +86,10 @@ def unpack_valves(data: bytes) -> tuple[Valve, ...]:
             if data[4 + i] > 100:
                 raise PayloadError(f"channel {i}: duty {data[4 + i]} outside 0..100 %") from None
         raise
+    if len(_UNPACKED) >= _UNPACKED_LIMIT:
+        _UNPACKED.clear()
+    _UNPACKED[key] = out
+    return out
 
 
 def valve_digest(valves: tuple[Valve, ...]) -> int:

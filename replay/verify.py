@@ -17,10 +17,11 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from firmware_proto import DecoderCounters
+from firmware_proto.codec import Frame
 from gateway.schemas import JsonEncoder, cmd_to_json, state_to_json
 from replay.divergence import Divergence, first_difference
 from replay.reader import Session
-from replay.wire import WireCmd, WireState, rx_states, tx_cmds
+from replay.wire import WireCmd, WireState, decode_tx, rx_states, tx_cmds
 
 __all__ = ["WireReport", "verify_wire"]
 
@@ -65,6 +66,7 @@ def verify_wire(session: Session, *, stop_at_first: bool = True) -> WireReport:
     """Compare ``/state`` with ``/link/rx`` and ``/cmd`` with ``/link/tx``."""
     rep = WireReport()
     ids, starts = _sessions(session)
+    tx = decode_tx(session.raw.get("/link/tx", [])) if ids else None
     if not session.count("/link/rx"):
         rep.notes.append("no raw bytes recorded (/link/rx): the recorded STATEs cannot be "
                          "checked against the wire")
@@ -72,10 +74,10 @@ def verify_wire(session: Session, *, stop_at_first: bool = True) -> WireReport:
         rep.notes.append("no segment events (session ids) recorded: the STATEs on the wire "
                          "cannot be told from another session's")
     else:
-        _check_states(session, ids, starts, rep, stop_at_first)
+        _check_states(session, ids, starts, rep, stop_at_first, tx)
     if session.count("/link/tx") and ids:
         requests: list[tuple[int, str, int]] = []
-        _check_cmds(session, set(ids), rep, stop_at_first, requests)
+        _check_cmds(session, set(ids), rep, stop_at_first, requests, tx)
         _check_requests(session, ids, rep, requests)
     elif session.count("/cmd"):
         rep.notes.append("no raw bytes recorded (/link/tx): the recorded commands cannot be "
@@ -84,13 +86,14 @@ def verify_wire(session: Session, *, stop_at_first: bool = True) -> WireReport:
 
 
 def _check_states(session: Session, ids: list[int], starts: list[int], rep: WireReport,
-                  stop_at_first: bool) -> None:
+                  stop_at_first: bool, tx: list[list[Frame]] | None) -> None:
     own = set(ids)
     counters: list[DecoderCounters] = []
     opened = [t for t, e in session.events() if e.get("kind") == "link_open"]
     restarts = opened if opened else starts[1:]  # (sessions before link_open events)
     wire: list[WireState] = [w for w in rx_states(session.raw["/link/rx"], restarts,
-                                                  counters, tx=session.raw.get("/link/tx", []))
+                                                  counters, tx=session.raw.get("/link/tx", []),
+                                                  tx_decoded=tx)
                              if w.session in own]
     rep.rx_dropped = sum(c.dropped for c in counters)
     records = session.raw.get("/state", [])
@@ -178,8 +181,8 @@ def _segment_times(session: Session) -> list[int]:
 
 
 def _check_cmds(session: Session, own: set[int], rep: WireReport, stop_at_first: bool,
-                requests: list[tuple[int, str, int]]) -> None:
-    wire: list[WireCmd] = [w for w in tx_cmds(session.raw["/link/tx"], requests)
+                requests: list[tuple[int, str, int]], tx: list[list[Frame]] | None) -> None:
+    wire: list[WireCmd] = [w for w in tx_cmds(session.raw["/link/tx"], requests, tx)
                            if w.session in own]
     records = session.raw.get("/cmd", [])
     enc = JsonEncoder()

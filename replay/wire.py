@@ -14,14 +14,16 @@ written from traces (``fourphase check``'s shrunk failures).
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
 
 from firmware_proto import DecoderCounters, FrameDecoder, encode
+from firmware_proto.codec import Frame
 from firmware_proto.expander import ExpanderCounters, StateExpander
 from firmware_proto.messages import Cmd, Message, State
 
-__all__ = ["WireCmd", "WireState", "encode_cmd", "encode_states", "rx_states", "tx_cmds"]
+__all__ = ["WireCmd", "WireState", "decode_tx", "encode_cmd", "encode_states", "rx_states",
+           "tx_cmds"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -46,7 +48,8 @@ class WireCmd:
 def rx_states(chunks: Iterable[tuple[int, bytes]], restarts: Iterable[int] = (),
               counters: list[DecoderCounters] | None = None, *,
               tx: Iterable[tuple[int, bytes]] = (),
-              expanders: list[ExpanderCounters] | None = None) -> Iterator[WireState]:
+              expanders: list[ExpanderCounters] | None = None,
+              tx_decoded: Sequence[list[Frame]] | None = None) -> Iterator[WireState]:
     """The STATE frames in the device's byte stream, in the order they were received, with
     every compact sample expanded (or left out, as the host left it out).
 
@@ -64,6 +67,9 @@ def rx_states(chunks: Iterable[tuple[int, bytes]], restarts: Iterable[int] = (),
         CONFIGs compact samples refer to.  A session of full STATEs needs none.
     expanders
         If given, the expander counters of each link are appended to it.
+    tx_decoded
+        :func:`decode_tx` of ``tx``, if it is not ``None``: the frames of each chunk,
+        decoded once for this and :func:`tx_cmds` instead of once each.
     """
     marks = sorted(restarts)
     k = 0
@@ -72,7 +78,7 @@ def rx_states(chunks: Iterable[tuple[int, bytes]], restarts: Iterable[int] = (),
     # both streams in the order they happened: a write before a read at the same ns
     stream = sorted([(t, 0, i, d) for i, (t, d) in enumerate(tx)]
                     + [(t, 1, i, d) for i, (t, d) in enumerate(chunks)])
-    for log_ns, is_rx, _, data in stream:
+    for log_ns, is_rx, i, data in stream:
         if k < len(marks) and log_ns > marks[k]:
             while k < len(marks) and log_ns > marks[k]:
                 k += 1
@@ -82,7 +88,11 @@ def rx_states(chunks: Iterable[tuple[int, bytes]], restarts: Iterable[int] = (),
                 expanders.append(exp.counters)
             dec, exp = FrameDecoder(), StateExpander()
         if not is_rx:
-            exp.feed_tx(data)
+            if tx_decoded is None:
+                exp.feed_tx(data)
+            else:
+                for f in tx_decoded[i]:
+                    exp.sent(f)
             continue
         for frame in exp.expand(dec.feed(data)):
             if type(frame.msg) is State:
@@ -93,16 +103,36 @@ def rx_states(chunks: Iterable[tuple[int, bytes]], restarts: Iterable[int] = (),
         expanders.append(exp.counters)
 
 
+def decode_tx(chunks: Iterable[tuple[int, bytes]]) -> list[list[Frame]] | None:
+    """The frames of each ``/link/tx`` chunk, or ``None`` if a chunk ends inside a frame.
+
+    The link writes one whole frame per chunk, so no decoder carries bytes from one chunk
+    to the next: the frames of a chunk are then the same whatever decoder reads it (one
+    for the whole session as in :func:`tx_cmds`, or a new one at each link restart as the
+    expander of :func:`rx_states` has), and one decoding serves both.  Otherwise the
+    callers decode as before, each with its own decoders.
+    """
+    dec = FrameDecoder()
+    out = []
+    for _, data in chunks:
+        out.append(dec.feed(data))
+        if not dec.between_frames:
+            return None
+    return out
+
+
 def tx_cmds(frames: Iterable[tuple[int, bytes]],
-            requests: list[tuple[int, str, int]] | None = None) -> Iterator[WireCmd]:
+            requests: list[tuple[int, str, int]] | None = None,
+            decoded: Sequence[list[Frame]] | None = None) -> Iterator[WireCmd]:
     """The CMD frames the host wrote (``/link/tx``: one whole frame per message).
 
     If ``requests`` is given, ``(log_ns, type name, header session)`` of every other
-    frame (HELLO, ARM, ...) is appended to it.
+    frame (HELLO, ARM, ...) is appended to it.  ``decoded`` is :func:`decode_tx` of
+    ``frames`` if it was not ``None``.
     """
     dec = FrameDecoder()
-    for log_ns, data in frames:
-        for frame in dec.feed(data):
+    for i, (log_ns, data) in enumerate(frames):
+        for frame in (dec.feed(data) if decoded is None else decoded[i]):
             if type(frame.msg) is Cmd:
                 yield WireCmd(frame.session, frame.seq, frame.msg, log_ns)
             elif requests is not None:
