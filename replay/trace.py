@@ -21,6 +21,7 @@ re-run needs; :mod:`replay.engine` runs one, :mod:`replay.perturb` derives pertu
 from __future__ import annotations
 
 import json
+import re
 import tomllib
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -150,13 +151,44 @@ _STATE_AT = b'],"state":"'
 _APPLIED_CACHE: dict[bytes, tuple[Valve, ...]] = {}
 
 
+_N = rb"(0|[1-9][0-9]*)"  # a JSON integer that is not negative, exactly as JSON reads it
+#: The runner's encoding of a ``/state`` record (``JsonEncoder.state``), field for field.
+#: Only text of exactly this form matches, and for it the groups are what ``json.loads``
+#: would give (the same key order, no space, no duplicate key, integers as JSON writes
+#: them); every other text takes the JSON path.
+_STATE_RE = re.compile(
+    rb'\{"t_us":' + _N + rb',"sample_seq":' + _N + rb',"adc":\[((?:0|[1-9][0-9]*)'
+    rb'(?:,(?:0|[1-9][0-9]*)){15})\],"di":' + _N + rb',"cmd_seq":' + _N + rb',"cmd_t_us":'
+    + _N + rb',"applied":(\[[^\]]*\]),"state":"([A-Z]+)","flags":' + _N
+    + rb',"answered":(true|false)(?:,"segment":-?(?:0|[1-9][0-9]*))?\}')
+
+
+def _state_fast(data: bytes) -> tuple[State, bool] | None:
+    """:func:`state_from_bytes` of a record in the runner's exact encoding, or ``None``."""
+    m = _STATE_RE.fullmatch(data)
+    if m is None:
+        return None
+    t_us, seq, adc, di, cmd_seq, cmd_t, text, name, flags, answered = m.groups()
+    applied = _APPLIED_CACHE.get(text)
+    st = _STATES.get(name.decode())
+    f = int(flags)
+    if applied is None or st is None or f >= 256:
+        return None
+    return (State(int(t_us), int(seq), tuple(map(int, adc.decode().split(","))), int(di),
+                  int(cmd_seq), int(cmd_t), applied, st, _FLAGS[f]), answered == b"true")
+
+
 def state_from_bytes(data: bytes) -> tuple[State, Any]:
     """A ``/state`` record's State and ``answered`` flag, from its recorded bytes.
 
     The runner's encoder writes the valve block the same way every time and it repeats
-    from sample to sample, so it is parsed once per distinct text; the rest is JSON.
+    from sample to sample, so it is parsed once per distinct text; a record in the
+    encoder's exact form is read by :data:`_STATE_RE`, others by JSON.
     Anything else falls back to :func:`state_from_json` (and raises as it does).
     """
+    fast = _state_fast(data)
+    if fast is not None:
+        return fast
     i = data.find(_APPLIED_AT)
     j = data.find(_STATE_AT, i) if i > 0 else -1
     if j < 0:
