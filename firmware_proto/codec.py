@@ -13,9 +13,12 @@ from dataclasses import dataclass, field
 from firmware_proto.cobs import cobs_decode, cobs_encode, max_encoded_len
 from firmware_proto.crc import crc32c
 from firmware_proto.exceptions import FrameError, PayloadError
-from firmware_proto.messages import FRAME_VERSION, MESSAGE_TYPES, Message, MsgType
+from firmware_proto.messages import FRAME_VERSION, MESSAGE_TYPES, Message
 
 HEADER = struct.Struct("<BBHH")
+_CRC = struct.Struct("<I")
+#: message classes by type code (a dict lookup instead of constructing a ``MsgType``)
+_CLASSES = {int(t): cls for t, cls in MESSAGE_TYPES.items()}
 HEADER_SIZE = HEADER.size  # 6
 CRC_SIZE = 4
 MTU = 128  #: largest decoded frame (header + payload + CRC), bytes
@@ -63,20 +66,20 @@ def decode_frame(block: bytes) -> Frame:
         If the CRC is good but the payload does not match its type's layout.
     """
     raw = cobs_decode(block)
-    if len(raw) < HEADER_SIZE + CRC_SIZE:
-        raise FrameError(f"frame of {len(raw)} bytes is shorter than header + CRC")
-    if len(raw) > MTU:
-        raise FrameError(f"frame of {len(raw)} bytes exceeds the MTU of {MTU}", "oversize")
-    (crc,) = struct.unpack_from("<I", raw, len(raw) - CRC_SIZE)
+    n = len(raw)
+    if n < HEADER_SIZE + CRC_SIZE:
+        raise FrameError(f"frame of {n} bytes is shorter than header + CRC")
+    if n > MTU:
+        raise FrameError(f"frame of {n} bytes exceeds the MTU of {MTU}", "oversize")
+    (crc,) = _CRC.unpack_from(raw, n - CRC_SIZE)
     if crc32c(raw[:-CRC_SIZE]) != crc:
         raise FrameError("CRC mismatch", "crc")
     ver, typ, session, seq = HEADER.unpack_from(raw)
     if ver != FRAME_VERSION:
         raise FrameError(f"frame version {ver}, expected {FRAME_VERSION}", "version")
-    try:
-        cls = MESSAGE_TYPES[MsgType(typ)]
-    except ValueError:
-        raise FrameError(f"unknown message type 0x{typ:02x}", "type") from None
+    cls = _CLASSES.get(typ)
+    if cls is None:
+        raise FrameError(f"unknown message type 0x{typ:02x}", "type")
     return Frame(session, seq, cls.unpack(raw[HEADER_SIZE:-CRC_SIZE]), ver)
 
 
@@ -118,11 +121,21 @@ class FrameDecoder:
         c = self.counters
         c.bytes_in += len(data)
         start = 0
+        limit = MAX_ENCODED - 1
         while True:
             end = data.find(0, start)
             if end == -1:
                 self._append(data[start:])
                 return out
+            if not self._buf and not self._overflow and end - start <= limit:
+                # the common case, a whole block in ``data``: decoded from ``data`` itself,
+                # as the buffered path below would (``_append`` then the same checks)
+                if end > start:
+                    frame = self._decode(data[start:end])
+                    if frame is not None:
+                        out.append(frame)
+                start = end + 1
+                continue
             self._append(data[start:end])
             start = end + 1
             if self._overflow:

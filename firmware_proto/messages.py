@@ -315,17 +315,11 @@ class State:
         st = payload[n + 20]
         if st > 3:
             raise PayloadError(f"STATE: device state {st} unknown")
-        return cls(
-            t_us=v[0],
-            sample_seq=v[1],
-            adc=tuple(v[2:18]),
-            di=v[18],
-            cmd_seq=v[19],
-            cmd_t_us=v[20],
-            applied=unpack_valves(payload[n : n + 20]),
-            state=_DEVICE_STATES[st],
-            flags=_STATE_FLAGS[payload[n + 21]],
-        )
+        # positional, in field order: t_us, sample_seq, adc, di, cmd_seq, cmd_t_us,
+        # applied, state, flags
+        return cls(v[0], v[1], v[2:18], v[18], v[19], v[20],
+                   unpack_valves(payload[n : n + 20]), _DEVICE_STATES[st],
+                   _STATE_FLAGS[payload[n + 21]])
 
 
 @dataclass(frozen=True, slots=True)
