@@ -21,6 +21,10 @@ import random
 from dataclasses import dataclass, replace
 
 from firmware_proto.messages import LOCKED, DeviceState, State, StateFlags
+from replay.regroup import by_batch as _by_batch
+from replay.regroup import flatten as _flatten
+from replay.regroup import rebuild as _rebuild
+from replay.regroup import with_states as _with_states
 from replay.trace import HOLD, LINK_LOST, SEGMENT, STAND, STOP, WALK, Batch, Item, Mark, Trace
 
 __all__ = [
@@ -255,31 +259,6 @@ class DeviceSafe(Perturbation):
 
 
 # ---------------------------------------------------------------------- link
-def _flatten(items: list[Item]) -> list[tuple[int, int, State]]:
-    """(item index, position in batch, state) for every state."""
-    return [(j, p, st) for j, it in enumerate(items) if isinstance(it, Batch)
-            for p, st in enumerate(it.states)]
-
-
-def _rebuild(items: list[Item], states_of: dict[int, list[State]]) -> list[Item]:
-    out: list[Item] = []
-    for j, it in enumerate(items):
-        if isinstance(it, Batch):
-            sts = states_of.get(j, [])
-            if sts:
-                out.append(Batch(it.rx_ns, tuple(sts)))
-        else:
-            out.append(it)
-    return out
-
-
-def _by_batch(flat: list[tuple[int, int, State]]) -> dict[int, list[State]]:
-    out: dict[int, list[State]] = {}
-    for j, _, st in flat:
-        out.setdefault(j, []).append(st)
-    return out
-
-
 @dataclass(frozen=True)
 class DropStates(Perturbation):
     """``n`` consecutive STATEs never arrive (lost on the link)."""
@@ -427,26 +406,46 @@ PERTURBATIONS: tuple[type[Perturbation], ...] = (
 
 
 # ---------------------------------------------------------------------- windows and examples
+_LAYOUTS: dict[int, tuple[Trace, list[int], list[tuple[int, Mark]]]] = {}
+
+
+def _layout(trace: Trace) -> tuple[list[int], list[tuple[int, Mark]]]:
+    """Positions of ``trace``'s batches, and its marks with their positions; remembered
+    for the trace (by identity, the trace kept with them): every example of ``check``
+    windows the same base trace."""
+    hit = _LAYOUTS.get(id(trace))
+    if hit is not None and hit[0] is trace:
+        return hit[1], hit[2]
+    items = trace.items
+    bidx = [j for j, it in enumerate(items) if isinstance(it, Batch)]
+    marks = [(j, it) for j, it in enumerate(items) if isinstance(it, Mark)]
+    if len(_LAYOUTS) >= 8:
+        _LAYOUTS.clear()
+    _LAYOUTS[id(trace)] = (trace, bidx, marks)
+    return bidx, marks
+
+
 def window(trace: Trace, start: int, length: int) -> Trace:
     """Batches ``start .. start + length`` of ``trace`` (wrapped into range), as a session of
     its own: one segment starting just before the first batch, armed if the device had been,
     the operator's Stand carried in; the recorded link-loss and stop marks are dropped."""
     items = trace.items
-    bidx = [j for j, it in enumerate(items) if isinstance(it, Batch)]
+    bidx, marks = _layout(trace)
     if not bidx:
         return trace
     s = start % len(bidx)
     e = min(len(bidx), s + max(1, length))
     j0, j1 = bidx[s], bidx[e - 1]
     session, held, standing = 1, False, False
-    for it in items[:j0]:
-        if isinstance(it, Mark):
-            if it.kind == SEGMENT:
-                session, held = it.session or 1, False
-            elif it.kind == HOLD:
-                held = True
-            elif it.kind in (STAND, WALK):
-                standing = it.kind == STAND
+    for j, it in marks:
+        if j >= j0:
+            break
+        if it.kind == SEGMENT:
+            session, held = it.session or 1, False
+        elif it.kind == HOLD:
+            held = True
+        elif it.kind in (STAND, WALK):
+            standing = it.kind == STAND
     first = items[j0]
     assert isinstance(first, Batch)
     t0 = max(0, first.rx_ns - 1)
@@ -482,8 +481,7 @@ class Perturbed:
                 flat = _flatten(items)
                 states = [st for _, _, st in flat]
                 p.on_states(states, ctx)
-                items = _rebuild(items, _by_batch([(j, q, s) for (j, q, _), s
-                                                   in zip(flat, states, strict=True)]))
+                items = _with_states(items, flat, states)
         return Trace(tuple(items), tr.config)
 
     def describe(self) -> str:
