@@ -18,10 +18,12 @@ earliest one decides the exit code.
 
 from __future__ import annotations
 
+import contextlib
 import gc
 import json
 import multiprocessing
 from dataclasses import dataclass, field
+from multiprocessing.connection import Connection
 from pathlib import Path
 from typing import Any
 
@@ -318,6 +320,15 @@ def _verify(path: str) -> WireReport | str:
         return f"{type(exc).__name__}: {exc}"
 
 
+def _verify_to(path: str, conn: Connection) -> None:
+    """The second process of ``jobs`` 2: the wire check of ``path``, sent back on ``conn``
+    (a bare process and a pipe: starting a ``Pool`` costs a few ms more)."""
+    try:
+        conn.send(_verify(path))
+    finally:
+        conn.close()
+
+
 def replay_file(path: str | Path, *, jobs: int = 2, session: Session | None = None,
                 system: System = REAL, keep_run: bool = False,
                 all_divergences: bool = False) -> tuple[Session, ReplayReport]:
@@ -326,31 +337,33 @@ def replay_file(path: str | Path, *, jobs: int = 2, session: Session | None = No
     With ``jobs`` 2 the wire check runs in a second process while this one re-runs.
     Raises :class:`~replay.exceptions.SessionFileError` if the file cannot be read at all.
     """
-    pool = None
-    future = None
+    proc = None
+    answer: Connection | None = None
     gc_was = gc.isenabled()
     gc.disable()  # a session is millions of acyclic objects: collecting them is wasted time
     if jobs > 1:
         ctx = multiprocessing.get_context("fork")
-        pool = ctx.Pool(1)
-        future = pool.apply_async(_verify, (str(path),))
+        answer, conn = ctx.Pipe(duplex=False)
+        proc = ctx.Process(target=_verify_to, args=(str(path), conn), daemon=True)
+        proc.start()
+        conn.close()  # (the child's end)
     try:
         if session is None:
             session = load_session(path)
         rep = rerun(session, system=system, keep_run=keep_run,
                     all_divergences=all_divergences)
-        if future is not None:
-            wire = future.get()
-            if isinstance(wire, str):
-                wire = verify_wire(session)
-        else:
-            wire = verify_wire(session)
+        got: WireReport | str = "no answer"
+        if answer is not None:
+            with contextlib.suppress(EOFError):  # (the child died: checked here instead)
+                got = answer.recv()
+        wire = got if isinstance(got, WireReport) else verify_wire(session)
     finally:
         if gc_was:
             gc.enable()
-        if pool is not None:
-            pool.close()
-            pool.join()
+        if answer is not None:
+            answer.close()
+        if proc is not None:
+            proc.join()
     rep.wire = wire
     for d in wire.divergences:
         rep.add(d)
