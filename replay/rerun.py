@@ -313,18 +313,15 @@ def _lost_by(trace: Trace, t_ns: int, link_loss_s: float) -> bool:
     return last is None or t_ns - last > link_loss_s * 1e9
 
 
-def _verify(path: str) -> WireReport | str:
+def _verify_to(session: Session, conn: Connection) -> None:
+    """The second process of ``jobs`` 2 (forked with the session loaded): the wire check,
+    sent back on ``conn``; a failure is sent as its text (the parent checks again)."""
     try:
-        return verify_wire(load_session(path))
-    except Exception as exc:  # reported by the parent, which reads the same file
-        return f"{type(exc).__name__}: {exc}"
-
-
-def _verify_to(path: str, conn: Connection) -> None:
-    """The second process of ``jobs`` 2: the wire check of ``path``, sent back on ``conn``
-    (a bare process and a pipe: starting a ``Pool`` costs a few ms more)."""
-    try:
-        conn.send(_verify(path))
+        try:
+            got: WireReport | str = verify_wire(session)
+        except Exception as exc:  # reported by the parent, which checks the same session
+            got = f"{type(exc).__name__}: {exc}"
+        conn.send(got)
     finally:
         conn.close()
 
@@ -334,22 +331,25 @@ def replay_file(path: str | Path, *, jobs: int = 2, session: Session | None = No
                 all_divergences: bool = False) -> tuple[Session, ReplayReport]:
     """Load ``path``, verify its inputs against the wire and re-run it.
 
-    With ``jobs`` 2 the wire check runs in a second process while this one re-runs.
+    With ``jobs`` 2 the wire check runs in a second process while this one re-runs: a
+    bare process forked once the session is loaded (it checks the very session, read
+    once) and answering on a pipe; a session without raw bytes has nothing to check
+    there and gets no second process.
     Raises :class:`~replay.exceptions.SessionFileError` if the file cannot be read at all.
     """
     proc = None
     answer: Connection | None = None
     gc_was = gc.isenabled()
     gc.disable()  # a session is millions of acyclic objects: collecting them is wasted time
-    if jobs > 1:
-        ctx = multiprocessing.get_context("fork")
-        answer, conn = ctx.Pipe(duplex=False)
-        proc = ctx.Process(target=_verify_to, args=(str(path), conn), daemon=True)
-        proc.start()
-        conn.close()  # (the child's end)
     try:
         if session is None:
             session = load_session(path)
+        if jobs > 1 and (session.count("/link/rx") or session.count("/link/tx")):
+            ctx = multiprocessing.get_context("fork")
+            answer, conn = ctx.Pipe(duplex=False)
+            proc = ctx.Process(target=_verify_to, args=(session, conn), daemon=True)
+            proc.start()
+            conn.close()  # (the child's end)
         rep = rerun(session, system=system, keep_run=keep_run,
                     all_divergences=all_divergences)
         got: WireReport | str = "no answer"
