@@ -18,10 +18,12 @@ earliest one decides the exit code.
 
 from __future__ import annotations
 
+import contextlib
 import gc
 import json
 import multiprocessing
 from dataclasses import dataclass, field
+from multiprocessing.connection import Connection
 from pathlib import Path
 from typing import Any
 
@@ -311,11 +313,17 @@ def _lost_by(trace: Trace, t_ns: int, link_loss_s: float) -> bool:
     return last is None or t_ns - last > link_loss_s * 1e9
 
 
-def _verify(path: str) -> WireReport | str:
+def _verify_to(session: Session, conn: Connection) -> None:
+    """The second process of ``jobs`` 2 (forked with the session loaded): the wire check,
+    sent back on ``conn``; a failure is sent as its text (the parent checks again)."""
     try:
-        return verify_wire(load_session(path))
-    except Exception as exc:  # reported by the parent, which reads the same file
-        return f"{type(exc).__name__}: {exc}"
+        try:
+            got: WireReport | str = verify_wire(session)
+        except Exception as exc:  # reported by the parent, which checks the same session
+            got = f"{type(exc).__name__}: {exc}"
+        conn.send(got)
+    finally:
+        conn.close()
 
 
 def replay_file(path: str | Path, *, jobs: int = 2, session: Session | None = None,
@@ -323,34 +331,39 @@ def replay_file(path: str | Path, *, jobs: int = 2, session: Session | None = No
                 all_divergences: bool = False) -> tuple[Session, ReplayReport]:
     """Load ``path``, verify its inputs against the wire and re-run it.
 
-    With ``jobs`` 2 the wire check runs in a second process while this one re-runs.
+    With ``jobs`` 2 the wire check runs in a second process while this one re-runs: a
+    bare process forked once the session is loaded (it checks the very session, read
+    once) and answering on a pipe; a session without raw bytes has nothing to check
+    there and gets no second process.
     Raises :class:`~replay.exceptions.SessionFileError` if the file cannot be read at all.
     """
-    pool = None
-    future = None
+    proc = None
+    answer: Connection | None = None
     gc_was = gc.isenabled()
     gc.disable()  # a session is millions of acyclic objects: collecting them is wasted time
-    if jobs > 1:
-        ctx = multiprocessing.get_context("fork")
-        pool = ctx.Pool(1)
-        future = pool.apply_async(_verify, (str(path),))
     try:
         if session is None:
             session = load_session(path)
+        if jobs > 1 and (session.count("/link/rx") or session.count("/link/tx")):
+            ctx = multiprocessing.get_context("fork")
+            answer, conn = ctx.Pipe(duplex=False)
+            proc = ctx.Process(target=_verify_to, args=(session, conn), daemon=True)
+            proc.start()
+            conn.close()  # (the child's end)
         rep = rerun(session, system=system, keep_run=keep_run,
                     all_divergences=all_divergences)
-        if future is not None:
-            wire = future.get()
-            if isinstance(wire, str):
-                wire = verify_wire(session)
-        else:
-            wire = verify_wire(session)
+        got: WireReport | str = "no answer"
+        if answer is not None:
+            with contextlib.suppress(EOFError):  # (the child died: checked here instead)
+                got = answer.recv()
+        wire = got if isinstance(got, WireReport) else verify_wire(session)
     finally:
         if gc_was:
             gc.enable()
-        if pool is not None:
-            pool.close()
-            pool.join()
+        if answer is not None:
+            answer.close()
+        if proc is not None:
+            proc.join()
     rep.wire = wire
     for d in wire.divergences:
         rep.add(d)
