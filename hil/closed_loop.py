@@ -171,6 +171,23 @@ class RunResult:
         return "\n".join(lines)
 
 
+_MAX_LEG_OUTPUTS = 4096  #: distinct leg output tuples the closed loop maps by identity
+
+
+def _learn_drives(
+    cmd: tuple[Valve, ...], drive_of_id: dict[int, float], keep: list[object]
+) -> list[float]:
+    """The 16 drives of ``cmd``, checking and remembering each valve object not seen yet."""
+    for v in cmd:
+        if id(v) not in drive_of_id:
+            u = _SIGN[v.mode] * v.duty
+            if not -1.0 <= u <= 1.0:
+                raise ClosedLoopError(f"valve {v} drives {u!r}, outside -1..1")
+            keep.append(v)
+            drive_of_id[id(v)] = u
+    return [drive_of_id[id(v)] for v in cmd]
+
+
 def run(
     terrain: Terrain | str = "flat",
     *,
@@ -234,7 +251,12 @@ def run(
     # Drive of each valve object the controller uses, keyed by identity (hashing the
     # dataclass is slow); ``keep`` holds the objects so that their ids stay theirs.
     drive_of_id: dict[int, float] = {}
-    keep: list[Valve] = []
+    # The same for each leg's output tuple (4 drives), when the command is the legs' outputs
+    # end to end: the controller's outputs are a few shared tuples (a cap keeps a
+    # controller that builds new ones each tick from filling it).
+    legwise = ctrl.canonical
+    drive_of_leg: dict[int, list[float]] = {}
+    keep: list[object] = []
     codes = bytearray()  # 4 codes per tick (int8 0..8)
     fired = bytearray()  # 1 per tick
     fires = 0
@@ -270,16 +292,19 @@ def run(
             if fires == max_fires:
                 break
         try:
-            drive = [drive_of_id[id(v)] for v in cmd]
+            if legwise:
+                o0, o1, o2, o3 = ctrl.leg_outputs
+                drive = drive_of_leg[id(o0)] + drive_of_leg[id(o1)] + drive_of_leg[id(o2)] + (
+                    drive_of_leg[id(o3)])
+            else:
+                drive = [drive_of_id[id(v)] for v in cmd]
         except KeyError:
-            for v in cmd:
-                if id(v) not in drive_of_id:
-                    u = _SIGN[v.mode] * v.duty
-                    if not -1.0 <= u <= 1.0:
-                        raise ClosedLoopError(f"valve {v} drives {u!r}, outside -1..1") from None
-                    keep.append(v)
-                    drive_of_id[id(v)] = u
-            drive = [drive_of_id[id(v)] for v in cmd]
+            drive = _learn_drives(cmd, drive_of_id, keep)
+            if legwise and len(drive_of_leg) < _MAX_LEG_OUTPUTS:
+                for o in ctrl.leg_outputs:
+                    if id(o) not in drive_of_leg:
+                        keep.append(o)
+                        drive_of_leg[id(o)] = [drive_of_id[id(v)] for v in o]
         t += tick_us
         advance(t, drive)
         codes.extend(ctrl.codes)

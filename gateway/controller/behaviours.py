@@ -138,11 +138,20 @@ def build_leg(robot: RobotDescription, leg: LegDescription) -> Subsumption[LegCo
     delta_hi = gait.delta_neutral + tol
     prepare_out: Out = (EF, EF, L, EF)
 
+    # Every output is one of a few tuples, built once: a leg's output is then the same
+    # object while it does not change (the closed loop maps it to drives by identity).
+    swing_outs: tuple[Out, ...] = tuple(
+        (CF if ha else L, CF if hb else L, fwd_full, L)
+        for ha in (False, True)
+        for hb in (False, True)
+    )
+    finish_outs: tuple[Out, Out] = ((EH, EH, L, L), (EH, EH, L, CH))
+
     def swing_out(c: LegContext) -> Out:
-        return (CF if c.a > lift else L, CF if c.b > lift else L, fwd_full, L)
+        return swing_outs[(c.a > lift) * 2 + (c.b > lift)]
 
     def finish_out(c: LegContext) -> Out:
-        return (EH, EH, L, CH if c.d > delta_hi else L)
+        return finish_outs[c.d > delta_hi]
 
     forward_stages: tuple[Stage[LegContext, Out], ...] = (
         Stage("prepare", lambda c: prepare_out, None, tk(tmo.forward_prepare)),
@@ -180,16 +189,18 @@ def build_leg(robot: RobotDescription, leg: LegDescription) -> Subsumption[LegCo
 
     def backward(phase: int, target: float) -> Program[LegContext, Out]:
         lo, hi = target - tol, target + tol
+        # (foot down, foot up) for each γ drive, built once
+        back = ((L, L, back_half, L), (EH, EH, back_half, L))
+        fwd = ((L, L, fwd_half, L), (EH, EH, fwd_half, L))
+        hold = ((L, L, L, L), (EH, EH, L, L))
 
         def out(c: LegContext) -> Out:
             p = c.p
             if p > hi:
-                g = back_half if p > c.p_start - pace * (c.pushed + 1) else L
+                g = back if p > c.p_start - pace * (c.pushed + 1) else hold
             else:
-                g = fwd_half if p < lo else L
-            if c.foot:
-                return (L, L, g, L)
-            return (EH, EH, g, L)
+                g = fwd if p < lo else hold
+            return g[0] if c.foot else g[1]
 
         def done(c: LegContext) -> bool:
             # reached, or stalled: the cylinder has no strength left against its load
@@ -230,13 +241,25 @@ def build_leg(robot: RobotDescription, leg: LegDescription) -> Subsumption[LegCo
     g_lo, g_hi = g_safe - tol, g_safe + tol
     d_lo, d_hi = gait.delta_neutral - tol, gait.delta_neutral + tol
 
+    # each joint: 0 extend (below its range), 1 contract (above), 2 lock; the 81 outputs
+    # built once, indexed 27·α + 9·β + 3·γ + δ
+    three = (EF, CF, L)
+    protect_outs: tuple[Out, ...] = tuple(
+        (three[i], three[j], three[k], three[m])
+        for i in range(3)
+        for j in range(3)
+        for k in range(3)
+        for m in range(3)
+    )
+
     def protect_out(c: LegContext) -> Out:
-        return (
-            EF if c.a < st_lo else CF if c.a > st_hi else L,
-            EF if c.b < st_lo else CF if c.b > st_hi else L,
-            EF if c.g < g_lo else CF if c.g > g_hi else L,
-            EF if c.d < d_lo else CF if c.d > d_hi else L,
-        )
+        a, b, g, d = c.a, c.b, c.g, c.d
+        return protect_outs[
+            27 * (0 if a < st_lo else 1 if a > st_hi else 2)
+            + 9 * (0 if b < st_lo else 1 if b > st_hi else 2)
+            + 3 * (0 if g < g_lo else 1 if g > g_hi else 2)
+            + (0 if d < d_lo else 1 if d > d_hi else 2)
+        ]
 
     def protect_done(c: LegContext) -> bool:
         return (

@@ -202,6 +202,19 @@ class Controller:
         self.codes: list[int] = [0, 0, 0, 0]
 
     @property
+    def canonical(self) -> bool:
+        """Whether the command is the legs' outputs end to end (LF α β γ δ, RF …, LB …, RB …)."""
+        return self._canonical
+
+    @property
+    def leg_outputs(self) -> list[tuple[Valve, ...]]:
+        """Each leg's output (α, β, γ, δ) of the last command, LF RF LB RB (do not modify).
+
+        An output that does not change from tick to tick is the same tuple object.
+        """
+        return self._outs
+
+    @property
     def wci_ms(self) -> int:
         """The walking cycle interval in force (ms)."""
         return self._wci_ms
