@@ -80,18 +80,12 @@ def serve(args: argparse.Namespace) -> int:
             return 2
         path = args.can
     else:
-        path = device.serve_pty()
-        if args.link is not None:
-            try:
-                tmp = args.link.with_name(args.link.name + f".{os.getpid()}.tmp")
-                tmp.unlink(missing_ok=True)
-                os.symlink(path, tmp)
-                os.replace(tmp, args.link)  # atomic: a reconnecting gateway never sees none
-            except OSError as exc:
-                device.close()
-                print(f"fourphase device serve: cannot make {args.link} point at {path}: {exc}",
-                      file=sys.stderr)
-                return 2
+        try:
+            path = device.serve_pty(link=args.link)
+        except OSError as exc:
+            print(f"fourphase device serve: cannot make {args.link} point at the pty: {exc}",
+                  file=sys.stderr)
+            return 2
     print(path, flush=True)
     print(f"virtual device ({args.plant}) serving on {path}; Ctrl-C to stop", file=sys.stderr,
           flush=True)

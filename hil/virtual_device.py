@@ -21,6 +21,7 @@ import threading
 import time
 import tty
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 from firmware_proto.messages import ResetCause
@@ -70,6 +71,22 @@ class PipeEnd:
         self._tx.close()
 
 
+
+def point_link(link: Path, target: str) -> None:
+    """Make ``link`` a symlink to ``target``, replacing an old one atomically (as udev
+    names a USB board): a gateway reconnecting through ``link`` never finds it missing.
+
+    Raises
+    ------
+    OSError
+        The link cannot be made (no such folder, no permission).
+    """
+    tmp = link.with_name(f"{link.name}.{os.getpid()}.tmp")
+    tmp.unlink(missing_ok=True)
+    os.symlink(target, tmp)
+    os.replace(tmp, link)
+
+
 class VirtualDevice:
     """The device of ``firmware_proto/spec.md`` in Python, in real time.
 
@@ -115,8 +132,12 @@ class VirtualDevice:
         self._start(self._run_pipe)
         return PipeEnd(self._to_device, self._from_device)
 
-    def serve_pty(self) -> str:
-        """Start the device on a new pty pair; returns the path a serial program opens."""
+    def serve_pty(self, link: Path | None = None) -> str:
+        """Start the device on a new pty pair; returns the path a serial program opens.
+
+        With ``link``, also make that path a symlink to the pty (:func:`point_link`): a
+        stable name for a device that is unplugged and plugged in again.
+        """
         self._require_stopped()
         master, slave = os.openpty()
         tty.setraw(master)
@@ -136,6 +157,12 @@ class VirtualDevice:
 
         self._write = write
         self._start(self._run_pty)
+        if link is not None:
+            try:
+                point_link(link, self.pty_path)
+            except OSError:
+                self.close()
+                raise
         return self.pty_path
 
     def serve_stream(self, port: Any) -> None:

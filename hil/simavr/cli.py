@@ -76,7 +76,9 @@ def run_sim(args: argparse.Namespace) -> int:
     if args.elf is not None and not args.elf.is_file():
         return _refuse(f"firmware ELF {args.elf} does not exist")
     stop = threading.Event()
-    for sig in (signal.SIGTERM, signal.SIGHUP):  # before the board starts: no window
+    # Ctrl-C too: a KeyboardInterrupt landing between the first line and the wait loop
+    # would skip the report (and exit 130); installed before the board starts: no window
+    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
         signal.signal(sig, lambda *_: stop.set())
     try:
         with SimavrBoard(elf=args.elf, lockstep=args.lockstep, plant=model,
@@ -85,16 +87,13 @@ def run_sim(args: argparse.Namespace) -> int:
                       f"the robot model on {model.terrain.name} ground (seed {model.seed})")
             print(f"firmware in simavr: serial port {board.url} (1 000 000 baud); "
                   f"plant: {behind}; Ctrl-C to stop", flush=True)
-            try:
-                while not stop.wait(0.5):
-                    # (SimavrBoard has no public accessor for its plant thread's failure)
-                    failed = getattr(board, "_plant_error", None)
-                    if failed is not None:
-                        print(f"fourphase firmware sim: the plant failed: {failed!r}",
-                              file=sys.stderr)
-                        return 1
-            except KeyboardInterrupt:
-                pass
+            while not stop.wait(0.5):
+                # (SimavrBoard has no public accessor for its plant thread's failure)
+                failed = getattr(board, "_plant_error", None)
+                if failed is not None:
+                    print(f"fourphase firmware sim: the plant failed: {failed!r}",
+                          file=sys.stderr)
+                    return 1
     except SimavrError as exc:
         print(f"fourphase firmware sim: {exc}", file=sys.stderr)
         return 1

@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 from collections.abc import Iterator
+from pathlib import Path
 
 import pytest
 import serial
@@ -48,3 +50,32 @@ def test_fourphase_run_drives_a_served_pty(served: str, tmp_path: object) -> Non
          "--log", "none", "--quiet"], capture_output=True, text=True, timeout=60, check=False)
     assert out.returncode == 0, out.stderr
     assert "duration reached" in out.stdout
+
+
+def test_a_stable_link_follows_the_device_across_a_restart(tmp_path: Path) -> None:
+    from hil.plant import HeldPlant
+    from hil.virtual_device import VirtualDevice
+
+    link = tmp_path / "robot"
+    first = VirtualDevice(HeldPlant())
+    old = first.serve_pty(link=link)
+    assert os.readlink(link) == old
+    first.close()
+    second = VirtualDevice(HeldPlant())
+    try:
+        new = second.serve_pty(link=link)
+        assert os.readlink(link) == new, "the link points at the rebooted device's pty"
+        assert not list(tmp_path.glob("*.tmp")), "no half-made link left behind"
+    finally:
+        second.close()
+
+
+def test_serve_names_the_link_it_could_not_make_and_exits_2(tmp_path: Path) -> None:
+    bad = tmp_path / "no-such-folder" / "robot"
+    proc = subprocess.run(
+        [sys.executable, "-m", "gateway.cli", "device", "serve", "--plant", "held",
+         "--duration", "5", "--link", str(bad)],
+        capture_output=True, text=True, timeout=30)
+    assert proc.returncode == 2
+    assert f"cannot make {bad} point at the pty" in proc.stderr
+    assert "Traceback" not in proc.stderr

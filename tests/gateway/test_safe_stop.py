@@ -70,21 +70,14 @@ class Bench:
         self.url = str(link)
         self.plant = WatchedPlant()
         self.device = VirtualDevice(self.plant)
-        self._serve()
-
-    def _serve(self) -> None:
-        path = self.device.serve_pty()
-        tmp = self.link.with_name(self.link.name + ".tmp")
-        tmp.unlink(missing_ok=True)
-        os.symlink(path, tmp)
-        os.replace(tmp, self.link)
+        self.device.serve_pty(link=link)
 
     def unplug(self) -> None:
         self.device.close()
 
     def plug_in_a_rebooted_device(self) -> None:
         self.device = VirtualDevice(self.plant, boot_count=self.device.core.boot_count + 1)
-        self._serve()
+        self.device.serve_pty(link=self.link)
 
     def close(self) -> None:
         self.device.close()

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -26,14 +25,7 @@ class PtyBench:
         self.plant = plant
         self.link = link
         self.device = VirtualDevice(plant)
-        self._serve()
-
-    def _serve(self) -> None:
-        path = self.device.serve_pty()
-        tmp = self.link.with_name(self.link.name + ".tmp")
-        tmp.unlink(missing_ok=True)
-        os.symlink(path, tmp)
-        os.replace(tmp, self.link)
+        self.device.serve_pty(link=link)
 
     @property
     def url(self) -> str:
@@ -45,7 +37,7 @@ class PtyBench:
         self.device.close()
         time.sleep(0.3)
         self.device = VirtualDevice(self.plant, boot_count=boot + 1)
-        self._serve()
+        self.device.serve_pty(link=self.link)
 
     def close(self) -> None:
         self.device.close()
