@@ -18,6 +18,7 @@ from __future__ import annotations
 import os
 import re
 import sys
+from abc import ABC, abstractmethod
 from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from typing import Any
@@ -72,7 +73,7 @@ def _progress(total: int, enabled: bool | None, desc: str) -> Any:
                 dynamic_ncols=True)
 
 
-class Runner:
+class Runner(ABC):
     """Runs tasks and their follow-ups; subclasses say where."""
 
     name = "runner"
@@ -100,12 +101,14 @@ class Runner:
             bar.close()
         return done
 
+    @abstractmethod
     def _stream(
         self, todo: list[Task], follow_up: FollowUp | None, bar: Any
     ) -> Iterable[Outcome]:
-        raise NotImplementedError
+        """Run ``todo`` (and the follow-ups each outcome asks for), yielding each outcome as
+        it completes and advancing ``bar``: where the runs run is the subclass's concern."""
 
-    def close(self) -> None:
+    def close(self) -> None:  # noqa: B027 (a runner without workers has none to release)
         """Release the workers."""
 
     def __enter__(self) -> Runner:
