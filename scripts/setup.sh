@@ -12,6 +12,8 @@ want_test=0
 pkgs=(python3 python3-venv python3-pip)
 if [ "$want_test" = 1 ]; then
   pkgs+=(make gcc libc6-dev gcc-avr avr-libc simavr libsimavr-dev libelf-dev pkg-config)
+  # unshare and ip: the CAN test that needs a network namespace without a multicast route
+  pkgs+=(util-linux iproute2)
 fi
 missing=()
 for p in "${pkgs[@]}"; do

@@ -133,6 +133,8 @@ def _can_unshare_net() -> bool:
                           check=False).returncode == 0
 
 
+# unshare (util-linux) and ip (iproute2) come with scripts/setup.sh --test; root is the one
+# thing it cannot give (a network namespace)
 @pytest.mark.skipif(not _can_unshare_net(), reason="needs root, unshare and ip")
 def test_without_a_multicast_route_it_says_what_to_add_and_with_it_loopback_works(
         tmp_path: Path) -> None:
