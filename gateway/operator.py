@@ -31,6 +31,21 @@ ACTIONS = ("arm", "rearm", "walk", "stand", "learn", "quit", "estop", "jog", "re
 _MAX_PACKET = 1 << 16
 
 
+def _packet(msg: dict[str, Any]) -> bytes:
+    """One message as the packet both ends send (compact JSON; odd values as text)."""
+    return json.dumps(msg, separators=(",", ":"), default=str).encode()
+
+
+def _message(data: bytes) -> dict[str, Any] | None:
+    """The message in a received packet, or None for one that is not a JSON object (a
+    malformed packet is skipped, never fatal: the link carries keys and status only)."""
+    try:
+        msg = json.loads(data)
+    except ValueError:
+        return None
+    return msg if isinstance(msg, dict) else None
+
+
 def socket_pair() -> tuple[socket.socket, socket.socket]:
     """(session end, console end) of a fresh ``SOCK_SEQPACKET`` pair."""
     a, b = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
@@ -68,11 +83,8 @@ class OperatorEndpoint:
             if not data:
                 self.gone = True
                 return out
-            try:
-                msg = json.loads(data)
-            except ValueError:
-                continue
-            if isinstance(msg, dict):
+            msg = _message(data)
+            if msg is not None:
                 out.append(msg)
 
     def send(self, msg: dict[str, Any]) -> bool:
@@ -80,7 +92,7 @@ class OperatorEndpoint:
         if self.gone:
             return False
         try:
-            self.sock.send(json.dumps(msg, separators=(",", ":"), default=str).encode())
+            self.sock.send(_packet(msg))
             return True
         except BlockingIOError:
             self.dropped += 1
@@ -95,7 +107,7 @@ class OperatorEndpoint:
             return
         try:
             self.sock.settimeout(timeout)
-            self.sock.send(json.dumps(msg, separators=(",", ":"), default=str).encode())
+            self.sock.send(_packet(msg))
         except OSError:
             self.gone = True
         finally:
@@ -126,11 +138,8 @@ class ConsoleEndpoint:
             if not data:
                 self.gone = True
                 break
-            try:
-                msg = json.loads(data)
-            except ValueError:
-                continue
-            if isinstance(msg, dict):
+            msg = _message(data)
+            if msg is not None:
                 out.append(msg)
             self.sock.settimeout(0)
         return out
@@ -140,7 +149,7 @@ class ConsoleEndpoint:
             return
         try:
             self.sock.settimeout(1.0)
-            self.sock.send(json.dumps(msg, separators=(",", ":")).encode())
+            self.sock.send(_packet(msg))
         except OSError:
             self.gone = True
 
