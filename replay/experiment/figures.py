@@ -53,6 +53,18 @@ def _band(ax: Any, x: Any, rows: list[np.ndarray], **kw: Any) -> None:
                     color=line.get_color(), lw=0)
 
 
+def _seeds_and_mean(ax: Any, x: float, values: list[float], spread: float,
+                    seed_label: str | None = None, **kw: Any) -> None:
+    """One value per seed as dots spread around ``x``, and their mean with its 95 % interval
+    beside them (at ``x + 2 spread + 0.06``; ``kw`` styles the mean)."""
+    ax.scatter(np.full(len(values), x) + np.linspace(-spread, spread, len(values)), values,
+               s=14, c="k", label=seed_label)
+    if values:
+        c = mean_ci(values)
+        ax.errorbar([x + 2 * spread + 0.06], [c.mean], yerr=[[c.mean - c.lo], [c.hi - c.mean]],
+                    fmt="o", capsize=4, **kw)
+
+
 def behaviour_plot(o: Outcome, title: str, path: Path) -> Path:
     """Figures 6.2-a / 6.3-a..c: each leg's code per phase step (one value per step)."""
     plt = _plt()
@@ -217,13 +229,8 @@ def limits_plot(r: Results, path: Path) -> Path:
     fig, axes = plt.subplots(1, 3, figsize=(10, 3.8))
     for lim, ax in zip(LIMITS, axes, strict=True):
         bs = r.limits[lim.name]
-        est = [b.estimate for b in bs]
-        ax.scatter(np.zeros(len(est)) + np.linspace(-0.15, 0.15, len(est)), est, s=14, c="k",
-                   label="per seed")
-        if est:
-            c = mean_ci(est)
-            ax.errorbar([0.4], [c.mean], yerr=[[c.mean - c.lo], [c.hi - c.mean]], fmt="o",
-                        capsize=4, label="mean, 95 %")
+        _seeds_and_mean(ax, 0.0, [b.estimate for b in bs], 0.15, "per seed",
+                        label="mean, 95 %")
         ax.axhline(lim.thesis, color="tab:red", ls="--", label=f"thesis {lim.thesis:g}")
         ax.set_xlim(-0.5, 0.8)
         ax.set_xticks([])
@@ -263,12 +270,8 @@ def learning_speed_plot(r: Results, path: Path) -> Path:
     fig, ax = plt.subplots(figsize=(8, 4))
     names = list(r.learners)
     for k, name in enumerate(names):
-        s = [o.settle_step or 0 for o in r.learners[name]]
-        ax.scatter(np.full(len(s), k) + np.linspace(-0.12, 0.12, len(s)), s, s=14, c="k")
-        if s:
-            c = mean_ci([float(v) for v in s])
-            ax.errorbar([k + 0.3], [c.mean], yerr=[[c.mean - c.lo], [c.hi - c.mean]],
-                        fmt="o", capsize=4, color="tab:blue")
+        _seeds_and_mean(ax, float(k), [float(o.settle_step or 0) for o in r.learners[name]],
+                        0.12, color="tab:blue")
     ax.axhline(200, color="tab:red", ls="--", label="thesis: about 200 steps")
     ax.set_xticks(range(len(names)), names, fontsize=8)
     ax.set_ylabel("step after which the greedy WCI never changes")
