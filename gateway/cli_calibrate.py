@@ -26,7 +26,7 @@ from typing import Any, ClassVar
 
 from firmware_proto.messages import Config
 from gateway.calibration import CalibrationProgram, drift, write_robot
-from gateway.cli_run import UsageError, find_robot_port, is_simulated
+from gateway.cli_run import UsageError, add_stand_port, is_simulated, stand_port
 from gateway.exceptions import GatewayError
 from gateway.link import SerialLink
 from gateway.runner import GatewayRunner, RunnerConfig
@@ -36,9 +36,7 @@ def register(sub: Any) -> None:
     p = sub.add_parser("calibrate", help="calibrate the joint pots, joint by joint, on a stand",
                        description=__doc__,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--port", default="auto",
-                   help="device URL (default: the robot if attached, else hilsim://stand)")
-    p.add_argument("--baud", type=int, default=1_000_000)
+    add_stand_port(p)
     p.add_argument("--robot", type=Path, default=None,
                    help="the robot description to start from (default the packaged one)")
     p.add_argument("--out", type=Path, default=Path("robot.toml"),
@@ -99,9 +97,7 @@ def calibrate(args: argparse.Namespace) -> int:
         return 2
 
     try:
-        url = args.port
-        if url == "auto":
-            url = find_robot_port() or "hilsim://stand"
+        url = stand_port(args.port)
         if args.yes and not is_simulated(url):
             raise UsageError(f"--yes drives every cylinder of {url} without asking: for "
                              "simulated robots only; at the robot, confirm each joint")

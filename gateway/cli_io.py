@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from firmware_proto.messages import Config
-from gateway.cli_run import find_robot_port
+from gateway.cli_run import add_stand_port, stand_port
 from gateway.exceptions import GatewayError
 from gateway.jog import JogProgram
 from gateway.link import SerialLink
@@ -30,9 +30,7 @@ def register(sub: Any) -> None:
     p = sub.add_parser("io", help="live I/O panel: every sensor, one valve at a time",
                        description=__doc__,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--port", default="auto",
-                   help="device URL (default: the robot if attached, else hilsim://stand)")
-    p.add_argument("--baud", type=int, default=1_000_000)
+    add_stand_port(p)
     p.add_argument("--robot", type=Path, default=None, help="robot description TOML")
     p.add_argument("--log", type=Path, default=None, help="record the session to this file")
     p.add_argument("--max-duty", type=int, default=100, help="highest duty a jog may use")
@@ -58,7 +56,7 @@ def io_panel(args: argparse.Namespace) -> int:
             check_log_path(args.log)
     except (GatewayError, OSError) as exc:
         return refuse(str(exc))
-    url = args.port if args.port != "auto" else (find_robot_port() or "hilsim://stand")
+    url = stand_port(args.port)
     try:
         link = SerialLink.open(url, baudrate=args.baud)
     except GatewayError as exc:

@@ -58,6 +58,21 @@ def find_robot_port() -> str | None:
     return None
 
 
+STAND_URL = "hilsim://stand"  #: bring-up's default port when no robot is attached
+
+
+def add_stand_port(p: Any) -> None:
+    """``--port`` and ``--baud`` of the bring-up commands (``io``, ``calibrate``)."""
+    p.add_argument("--port", default="auto",
+                   help=f"device URL (default: the robot if attached, else {STAND_URL})")
+    p.add_argument("--baud", type=int, default=1_000_000)
+
+
+def stand_port(port: str) -> str:
+    """The URL ``--port`` names: ``auto`` is the attached robot, else the simulated stand."""
+    return port if port != "auto" else (find_robot_port() or STAND_URL)
+
+
 def is_simulated(url: str) -> bool:
     """True for ports that can only be a simulated robot: ``hilsim://``, ``loop://``, a pty
     (the virtual device or the firmware in simavr), python-can's software buses."""
