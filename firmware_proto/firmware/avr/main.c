@@ -954,15 +954,20 @@ static inline __attribute__((always_inline)) void rx_decode(void) {
     }
 }
 
+/* An 8-bit count the RX ISR adds to, read and cleared in one step. */
+static inline uint8_t take_isr_count(volatile uint8_t *count) {
+    uint8_t n;
+    ATOMIC_BLOCK(ATOMIC_RESTORESTATE) {
+        n = *count;
+        *count = 0;
+    }
+    return n;
+}
+
 static void __attribute__((noinline)) rx_decode_work(void) {
     handle_pending(); /* (and the backlog) */
     if (rx_oversize) {
-        uint8_t n;
-        ATOMIC_BLOCK(ATOMIC_RESTORESTATE) {
-            n = rx_oversize;
-            rx_oversize = 0;
-        }
-        dev.counters.framing_errors += n;
+        dev.counters.framing_errors += take_isr_count(&rx_oversize);
     }
     pwm_apply();
 }
@@ -1039,12 +1044,7 @@ int main(void) {
             }
         }
         if (rx_lost) {
-            uint8_t lost;
-            ATOMIC_BLOCK(ATOMIC_RESTORESTATE) {
-                lost = rx_lost;
-                rx_lost = 0;
-            }
-            dev.counters.rx_overflows += lost;
+            dev.counters.rx_overflows += take_isr_count(&rx_lost);
         }
         ATOMIC_BLOCK(ATOMIC_RESTORESTATE) { t = ticks; }
         if (t != last_tick) {
