@@ -21,16 +21,16 @@ from firmware_proto import SCHEMA_HASH
 from firmware_proto.linkrate import link_max_rate_hz
 from firmware_proto.messages import Config, Hello, State
 from hil.plant import HeldPlant
-from hil.simavr import SimavrBoard, tools_missing
+from hil.simavr import SimavrBoard
 from hil.simavr.board import FIRMWARE_DIR, HARNESS_BIN, ensure_built
 
+from ..simavr_tools import needs_simavr
 from .test_simavr_board import SESSION, Host
 
 pytestmark = [
     pytest.mark.simavr,
     pytest.mark.hil,
-    pytest.mark.skipif(bool(tools_missing()), reason=f"needs {', '.join(tools_missing())} "
-                       "(apt-get install gcc-avr avr-libc simavr libsimavr-dev libelf-dev)"),
+    needs_simavr,
 ]
 
 F_CPU = 16_000_000

@@ -25,13 +25,14 @@ from firmware_proto.messages import (
     ValveMode,
 )
 from hil.plant import HeldPlant
-from hil.simavr import SimavrBoard, tools_missing
+from hil.simavr import SimavrBoard
+
+from ..simavr_tools import needs_simavr
 
 pytestmark = [
     pytest.mark.simavr,
     pytest.mark.hil,
-    pytest.mark.skipif(bool(tools_missing()), reason=f"needs {', '.join(tools_missing())} "
-                       "(apt-get install gcc-avr avr-libc simavr libsimavr-dev libelf-dev)"),
+    needs_simavr,
 ]
 
 SESSION = 7

@@ -29,6 +29,7 @@ from replay.reader import load_session
 from replay.rerun import rerun
 
 from ..realtime import realtime
+from ..simavr_tools import needs_simavr
 
 pytestmark = pytest.mark.hil
 
@@ -241,11 +242,10 @@ def test_a_disk_that_fills_up_mid_run_stops_walking_disarms_and_keeps_what_fit(
 
 
 @realtime
+@needs_simavr
 def test_sigterm_to_a_gateway_driving_the_firmware_in_simavr_disarms_it(tmp_path: Path) -> None:
-    from hil.simavr import SimavrBoard, tools_missing
+    from hil.simavr import SimavrBoard
 
-    if tools_missing():
-        pytest.skip(f"needs {', '.join(tools_missing())}")
     with SimavrBoard() as board:
         proc = gateway("--port", board.url, "--duration", "30", "--log", str(tmp_path / "f.mcap"),
                        "--quiet")

@@ -23,11 +23,12 @@ from gateway.recorder import SessionRecorder
 from gateway.robot import load_robot
 from gateway.run_config import RunnerConfig
 from hil.plant import HeldPlant
-from hil.simavr import SimavrBoard, tools_missing
+from hil.simavr import SimavrBoard
 from hil.stand import StandPlant
 from replay.rerun import replay_file
 
 from ..realtime import realtime
+from ..simavr_tools import needs_simavr
 from .conftest import PtyBench, Session, press, until
 
 pytestmark = pytest.mark.hil
@@ -249,8 +250,6 @@ def test_a_jog_is_a_dead_mans_handle_in_device_time() -> None:
 
 @pytest.fixture
 def simavr_board() -> Iterator[tuple[SimavrBoard, HeldPlant]]:
-    if tools_missing():
-        pytest.skip(f"needs {', '.join(tools_missing())}")
     plant = HeldPlant()
     with SimavrBoard(plant=plant) as board:
         yield board, plant
@@ -258,6 +257,7 @@ def simavr_board() -> Iterator[tuple[SimavrBoard, HeldPlant]]:
 
 @realtime
 @pytest.mark.simavr
+@needs_simavr
 def test_the_run_console_keys_drive_the_real_firmware_in_simavr(
     simavr_board: tuple[SimavrBoard, HeldPlant],
 ) -> None:
@@ -301,6 +301,7 @@ def test_the_run_console_keys_drive_the_real_firmware_in_simavr(
 
 @realtime
 @pytest.mark.simavr
+@needs_simavr
 def test_quit_in_the_console_disarms_the_real_firmware(
     simavr_board: tuple[SimavrBoard, HeldPlant],
 ) -> None:

@@ -24,14 +24,12 @@ from pathlib import Path
 
 import pytest
 
-from hil.simavr import tools_missing
 from replay.reader import load_session
 
 from ..realtime import realtime
+from ..simavr_tools import needs_simavr
 
 FOURPHASE = [sys.executable, "-m", "gateway.cli"]
-needs_simavr = pytest.mark.skipif(bool(tools_missing()),
-                                  reason=f"needs {', '.join(tools_missing())}")
 
 
 def start_sim(*args: str) -> tuple[subprocess.Popen[str], str]:

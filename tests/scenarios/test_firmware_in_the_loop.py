@@ -11,9 +11,10 @@ from gateway.robot import load_robot
 from gateway.runner import GatewayRunner, RunnerConfig
 from hil.closed_loop import run
 from hil.model.robot import RobotModel
-from hil.simavr import SimavrBoard, tools_missing
+from hil.simavr import SimavrBoard
 
 from ..realtime import realtime
+from ..simavr_tools import needs_simavr
 
 pytestmark = [pytest.mark.scenario, pytest.mark.simavr, pytest.mark.hil]
 
@@ -21,7 +22,7 @@ PWM_PERIOD_MS = 20  #: the firmware's PWM period: the stub sees the coil drive a
 
 
 @realtime
-@pytest.mark.skipif(bool(tools_missing()), reason=f"needs {', '.join(tools_missing())}")
+@needs_simavr
 @pytest.mark.parametrize(("minor", "duration"), [(1, 15.0), (0, 8.0)],
                          ids=["1.1-compact", "1.0-full"])
 def test_the_firmware_in_simavr_walks_the_stub_forward_about_as_far_as_in_process(
