@@ -38,6 +38,8 @@ def _plt() -> Any:
 
 
 def _save(fig: Any, path: Path) -> Path:
+    """Lay the figure out, write it to ``path`` and close it."""
+    fig.tight_layout()
     # no timestamps in the PNG: the same outcomes give the same file
     fig.savefig(path, dpi=100, metadata={"Software": None})
     _plt().close(fig)
@@ -79,7 +81,6 @@ def behaviour_plot(o: Outcome, title: str, path: Path) -> Path:
         ax.grid(alpha=0.3)
     axes[-1].set_xlabel("phase step (one CPP cycle)")
     fig.suptitle(f"{title} (seed {o.task.seed}, 500 ms)")
-    fig.tight_layout()
     return _save(fig, path)
 
 
@@ -103,7 +104,6 @@ def autocorrelation_plot(r: Results, path: Path) -> Path:
     for ax in axes[1]:
         ax.set_xlabel("lag (phase steps)")
     fig.suptitle(f"autocorrelation of the behaviour codes, flat ground ({len(r.seeds)} seeds)")
-    fig.tight_layout()
     return _save(fig, path)
 
 
@@ -128,7 +128,6 @@ def cross_correlation_plot(r: Results, path: Path) -> Path:
     for ax in axes[1]:
         ax.set_xlabel("lag (phase steps)")
     fig.suptitle(f"cross-correlation of the behaviour codes, flat ground ({len(r.seeds)} seeds)")
-    fig.tight_layout()
     return _save(fig, path)
 
 
@@ -154,7 +153,6 @@ def learning_curves(o: Outcome, title: str, path: Path) -> Path:
     ax.set_title(f"{title} (seed {o.task.seed})")
     ax.legend(fontsize=8, loc="lower right")
     ax.grid(alpha=0.3)
-    fig.tight_layout()
     return _save(fig, path)
 
 
@@ -180,7 +178,6 @@ def quality_plot(r: Results, path: Path) -> Path:
     ax.set_ylim(0, 105)
     ax.legend(fontsize=8, loc="lower left")
     ax.grid(alpha=0.3, axis="y")
-    fig.tight_layout()
     return _save(fig, path)
 
 
@@ -197,7 +194,6 @@ def sampling_plot(r: Results, path: Path) -> Path:
     ax.set_ylim(0, 102)
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
-    fig.tight_layout()
     return _save(fig, path)
 
 
@@ -220,7 +216,6 @@ def speed_plot(r: Results, path: Path) -> Path:
     ax.set_ylabel("speed (m/min)")
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3, axis="y")
-    fig.tight_layout()
     return _save(fig, path)
 
 
@@ -237,7 +232,6 @@ def limits_plot(r: Results, path: Path) -> Path:
         ax.set_title(f"{lim.name} limit ({lim.unit})", fontsize=9)
         ax.legend(fontsize=7)
         ax.grid(alpha=0.3, axis="y")
-    fig.tight_layout()
     return _save(fig, path)
 
 
@@ -261,7 +255,6 @@ def interval_plot(r: Results, path: Path) -> Path:
     ax.set_ylim(0, 102)
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
-    fig.tight_layout()
     return _save(fig, path)
 
 
@@ -277,7 +270,6 @@ def learning_speed_plot(r: Results, path: Path) -> Path:
     ax.set_ylabel("step after which the greedy WCI never changes")
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3, axis="y")
-    fig.tight_layout()
     return _save(fig, path)
 
 
