@@ -127,8 +127,8 @@ def stages(name: str, path: Path, repeats: int) -> None:
         for k, v in zip(rows, (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t6 - t5), strict=True):
             rows[k].append(v / n * 1e6)
     print(f"{name}: cost per controller step (µs), {repeats} runs")
-    for k, v in rows.items():
-        print(f"  {k:<18} {stats(v)}")
+    for k, costs in rows.items():
+        print(f"  {k:<18} {stats(costs)}")
     total = [sum(x) for x in zip(*[rows[k] for k in list(rows)[:4]], strict=True)]
     print(f"  {'all, one process':<18} {stats(total)}  -> "
           f"{1e6 / 200 / statistics.median(total):.0f}x real time at 200 Hz")
