@@ -71,7 +71,7 @@ def scaling(seeds: int, rounds: int, counts: tuple[int, ...]) -> None:
         order = counts if r % 2 == 0 else tuple(reversed(counts))
         for n in order:
             with LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                              host="127.0.0.1", dashboard_address=None) as cluster:
+                              host="127.0.0.1", dashboard_address=None) as cluster:  # type: ignore[no-untyped-call]
                 with DaskRunner(cluster.scheduler_address) as runner:
                     t0 = time.monotonic()
                     results = run_thesis(plan, runner, progress=False)

@@ -284,12 +284,13 @@ def main() -> int:
               f"{'samples':>8} {'skipped':>7} {'late':>5} {'lost':>5} "
               f"{'rec p50':>8} {'rec p99':>8} {'share':>6} {'child':>6} complete  live msgs")
         for r in rows:
+            share, child = float(str(r["rec_share"])), float(str(r["child_cpu"]))
             print(f"{r['rate']:>6} {'on' if r['record'] else 'off':>4} "
                   f"{'on' if r['live'] else 'off':>4} {r['p50']:>6.0f}u "
                   f"{r['p99']:>6.0f}u {r['p999']:>6.0f}u {r['max']:>7.0f}u {r['samples']:>8} "
                   f"{r['skipped']:>7} {r['late']:>5} {r['lost']:>5} "
-                  + (f"{r['rec_p50']:>7.1f}u {r['rec_p99']:>7.1f}u {100 * r['rec_share']:>5.1f}% "
-                     f"{100 * r['child_cpu']:>5.1f}% {r['complete']!s:>8}" if r["record"] else "")
+                  + (f"{r['rec_p50']:>7.1f}u {r['rec_p99']:>7.1f}u {100 * share:>5.1f}% "
+                     f"{100 * child:>5.1f}% {r['complete']!s:>8}" if r["record"] else "")
                   + (f"  {r['live_messages']}" if r["live"] else "")
                   + ("" if r["outcome"] == "completed" else f"  {r['outcome']}: {r['stop']}"))
         if args.live:
