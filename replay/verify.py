@@ -18,6 +18,7 @@ from typing import Any
 
 from firmware_proto import DecoderCounters
 from firmware_proto.codec import Frame
+from firmware_proto.expander import ExpanderCounters
 from gateway.schemas import JsonEncoder, cmd_to_json, state_to_json
 from replay.divergence import Divergence, first_difference
 from replay.reader import Session
@@ -67,19 +68,19 @@ def verify_wire(session: Session, *, stop_at_first: bool = True) -> WireReport:
     rep = WireReport()
     ids, starts = _sessions(session)
     tx = decode_tx(session.raw.get("/link/tx", [])) if ids else None
+    if not ids and (session.count("/link/rx") or session.count("/link/tx")):
+        rep.notes.append("no segment events (session ids) recorded: the STATEs and CMDs on "
+                         "the wire cannot be told from another session's")
     if not session.count("/link/rx"):
         rep.notes.append("no raw bytes recorded (/link/rx): the recorded STATEs cannot be "
                          "checked against the wire")
-    elif not ids:
-        rep.notes.append("no segment events (session ids) recorded: the STATEs on the wire "
-                         "cannot be told from another session's")
-    else:
+    elif ids:
         _check_states(session, ids, starts, rep, stop_at_first, tx)
     if session.count("/link/tx") and ids:
         requests: list[tuple[int, str, int]] = []
         _check_cmds(session, set(ids), rep, stop_at_first, requests, tx)
         _check_requests(session, ids, rep, requests)
-    elif session.count("/cmd"):
+    elif session.count("/cmd") and not session.count("/link/tx"):
         rep.notes.append("no raw bytes recorded (/link/tx): the recorded commands cannot be "
                          "checked against the wire")
     return rep
@@ -89,13 +90,20 @@ def _check_states(session: Session, ids: list[int], starts: list[int], rep: Wire
                   stop_at_first: bool, tx: list[list[Frame]] | None) -> None:
     own = set(ids)
     counters: list[DecoderCounters] = []
+    expanders: list[ExpanderCounters] = []
     opened = [t for t, e in session.events() if e.get("kind") == "link_open"]
     restarts = opened if opened else starts[1:]  # (sessions before link_open events)
     wire: list[WireState] = [w for w in rx_states(session.raw["/link/rx"], restarts,
                                                   counters, tx=session.raw.get("/link/tx", []),
-                                                  tx_decoded=tx)
+                                                  expanders=expanders, tx_decoded=tx)
                              if w.session in own]
     rep.rx_dropped = sum(c.dropped for c in counters)
+    if not session.count("/link/tx") and any(e.dropped for e in expanders):
+        # compact samples name the host's CMDs: without /link/tx they cannot be expanded
+        rep.notes.append("the compact STATEs on /link/rx refer to the CMDs on /link/tx, "
+                         "which is not recorded: the recorded STATEs cannot be checked "
+                         "against the wire")
+        return
     records = session.raw.get("/state", [])
     enc = JsonEncoder()
     wi = 0

@@ -160,3 +160,22 @@ def test_a_command_message_of_bad_json_stops_the_replay_there_and_says_so(
     assert code == 2
     assert "/cmd message 77" in text and "not valid JSON" in text
     assert "the 77 steps before it were re-run" in text
+
+
+def test_a_run_session_without_link_tx_says_its_states_cannot_be_checked_not_that_they_differ(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    bad = rewrite(RUN, tmp_path / "notx.mcap",
+                  lambda topic, i, data: None if topic == "/link/tx" else data)
+    code, text = replay(bad, capsys)
+    assert code == 0, text
+    assert "input divergence" not in text
+    assert "which is not recorded: the recorded STATEs cannot be checked" in text
+
+
+def test_a_session_without_events_does_not_call_its_link_tx_missing(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    bad = rewrite(RUN, tmp_path / "noev.mcap",
+                  lambda topic, i, data: None if topic == "/events" else data)
+    code, text = replay(bad, capsys)
+    assert code == 0, text
+    assert "no segment events" in text and "no raw bytes recorded (/link/tx)" not in text
