@@ -21,7 +21,7 @@ from replay.divergence import EXIT_BAD_FILE, EXIT_OK, EXIT_PROPERTY, EXIT_VERSIO
 from replay.engine import REAL
 from replay.exceptions import ReplayError
 from replay.faults import system_named
-from replay.plots import behaviour_plot
+from replay.plots import behaviour_plot, plot_path
 from replay.reader import Session, load_session
 from replay.rerun import ReplayReport, replay_file
 from replay.trace import config_from_session
@@ -32,7 +32,9 @@ def register(sub: Any) -> None:
     p = sub.add_parser("replay", help="check a session against the wire, re-run it, compare, plot",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("file", type=Path, help="session .mcap file")
-    p.add_argument("--plot", type=Path, default=None, help="write the behaviour plot here (.png)")
+    p.add_argument("--plot", type=Path, default=None,
+                   help="write the behaviour plot to this file (.png, .svg, .pdf, ...; no "
+                        "suffix: .png)")
     p.add_argument("--no-rerun", action="store_true", help="only read and summarise")
     p.add_argument("--strict", action="store_true",
                    help="refuse a session recorded by another code version or robot description")
@@ -47,6 +49,12 @@ def _err(text: str) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
+    if args.plot is not None:
+        try:
+            args.plot = plot_path(args.plot)
+        except ValueError as exc:
+            _err(f"--plot {exc}")
+            return EXIT_BAD_FILE
     try:
         session = load_session(args.file)
     except ReplayError as exc:

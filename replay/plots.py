@@ -12,6 +12,26 @@ CODE_LABELS = {1: "Backward@1", 2: "Backward@2", 3: "Backward@3", 4: "Forward", 
                6: "Balance", 7: "LegDown", 8: "Protect"}
 
 
+def plot_path(out: str | Path) -> Path:
+    """The file a plot to ``out`` is written to: ``out`` itself, or ``out.png`` if it has no
+    suffix (as matplotlib does).  Raises :class:`ValueError` saying why for a folder, a
+    missing folder to write it in, or a suffix matplotlib cannot write."""
+    from matplotlib.backend_bases import FigureCanvasBase
+
+    path = Path(out)
+    if path.is_dir():
+        raise ValueError(f"{path} is a folder: name the plot's file (e.g. {path / 'plot.png'})")
+    if not path.parent.is_dir():
+        raise ValueError(f"{path}: there is no folder {path.parent} to write it in")
+    if not path.suffix:
+        return path.with_name(path.name + ".png")
+    formats = FigureCanvasBase.get_supported_filetypes()
+    if path.suffix[1:].lower() not in formats:
+        raise ValueError(f"{path}: cannot write a plot as {path.suffix!r} (one of "
+                         f"{', '.join('.' + f for f in sorted(formats))})")
+    return path
+
+
 def behaviour_plot(t_s: npt.ArrayLike, codes: npt.ArrayLike, out: str | Path,
                    title: str = "") -> Path:
     """The thesis's behaviour plot (fig. 6.x): each leg's Table 6.1 code over time.
@@ -23,13 +43,14 @@ def behaviour_plot(t_s: npt.ArrayLike, codes: npt.ArrayLike, out: str | Path,
     codes
         Behaviour codes, shape (n, 4), columns LF, RF, LB, RB.
     out
-        File to write; the format follows its suffix.
+        File to write; the format follows its suffix (see :func:`plot_path`).
     """
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    path = plot_path(out)
     t = np.asarray(t_s, dtype=float)
     c = np.asarray(codes, dtype=int)
     if c.ndim != 2 or c.shape[1] != 4 or c.shape[0] != t.shape[0]:
@@ -44,7 +65,6 @@ def behaviour_plot(t_s: npt.ArrayLike, codes: npt.ArrayLike, out: str | Path,
     axes[-1].set_xlabel("time (s)")
     fig.suptitle(title or "behaviours per leg (Table 6.1 codes)")
     fig.tight_layout()
-    path = Path(out)
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path

@@ -166,3 +166,26 @@ def test_a_segment_or_an_arming_that_never_was_on_the_wire_is_an_input_divergenc
     _, rep = replay_file(bad, jobs=1)
     assert rep.first is not None and (rep.first.kind, rep.first.channel, rep.first.field) == (
         "input", "/events", "armed")
+
+
+def test_the_plot_is_written_where_replay_says_it_is(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert fourphase(["replay", str(SIMS[0]), "--jobs", "1", "--plot",
+                      str(tmp_path / "behaviours")]) == 0
+    assert f"behaviour plot: {tmp_path / 'behaviours.png'}\n" in capsys.readouterr().out
+    assert [p.name for p in tmp_path.iterdir()] == ["behaviours.png"]
+
+
+@pytest.mark.parametrize("where, says", [
+    (".", "is a folder: name the plot's file"),
+    ("b.xyz", "cannot write a plot as '.xyz'"),
+    ("nowhere/b.png", "there is no folder"),
+])
+def test_a_plot_that_cannot_be_written_is_refused_before_the_rerun(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str], where: str, says: str) -> None:
+    code = fourphase(["replay", str(SIMS[0]), "--jobs", "1", "--plot", str(tmp_path / where)])
+    out = capsys.readouterr()
+    assert code == 2 and says in out.err and "Traceback" not in out.err
+    assert out.out == ""  # nothing re-run
+    assert not list(tmp_path.parent.glob(f"{tmp_path.name}.png"))
+    assert not list(tmp_path.iterdir())
