@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import random
 from collections import OrderedDict
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -31,7 +31,7 @@ from replay.strategies import perturbed
 from replay.trace import Trace, trace_from_session
 from replay.writer import write_run
 
-__all__ = ["Failure", "Recheck", "Verdict", "check_trace", "recheck_session"]
+__all__ = ["Failure", "Recheck", "Verdict", "check_trace", "iter_check", "recheck_session"]
 
 
 @dataclass
@@ -107,11 +107,21 @@ def check_trace(base: Trace, *, source: str = "", properties: Sequence[Property]
     ``progress(property, phase)`` is called once per example run (phase ``"generate"``
     until a failure is found, then ``"shrink"``).
     """
+    return list(iter_check(base, source=source, properties=properties, examples=examples,
+                           seed=seed, system=system, max_ops=max_ops, min_len=min_len,
+                           max_len=max_len, progress=progress))
+
+
+def iter_check(base: Trace, *, source: str = "", properties: Sequence[Property] = PROPERTIES,
+               examples: int = 100, seed: int = 0, system: System = REAL,
+               max_ops: int = 4, min_len: int = 20, max_len: int | None = None,
+               progress: Callable[[str, str], None] | None = None) -> Iterator[Verdict]:
+    """:func:`check_trace`, each verdict as soon as its property's search ends (so an
+    interrupted check keeps the verdicts it reached)."""
     if not base.batches:
         raise CheckError(f"{source or 'the trace'} has no STATE batch to perturb")
     runs = _Runs(base, system)
     whole = Perturbed()
-    out: list[Verdict] = []
     for prop in properties:
         strategy = perturbed(base, max_ops=max_ops, min_len=min_len, max_len=max_len,
                              focus=prop.exercises)
@@ -141,16 +151,15 @@ def check_trace(base: Trace, *, source: str = "", properties: Sequence[Property]
             if messages:  # the shortest failing example seen
                 found = min(messages, key=lambda e: (e.length, len(e.perturbations)))
         if found is None:
-            out.append(Verdict(source, prop.name, state.count))
+            yield Verdict(source, prop.name, state.count)
             continue
         state.phase = "shrink"
         run = runs(found)
         msg = messages.get(found) or prop(run) or "fails"
         if flaky:
             msg += " (not reproducible on the same example: the system is not deterministic)"
-        out.append(Verdict(source, prop.name, state.count,
-                           Failure(prop.name, msg, found, run.trace, run)))
-    return out
+        yield Verdict(source, prop.name, state.count,
+                      Failure(prop.name, msg, found, run.trace, run))
 
 
 def write_failure(failure: Failure, path: str | Path, *, source: str = "",

@@ -9,17 +9,23 @@ written to ``--out`` as a session file that ``fourphase replay`` re-runs and re-
 The same ``--seed`` draws the same examples.
 
 Exit codes: 0 every property holds on every session; 1 some property fails (the table and
-the session files say which, where); 2 a session cannot be used or an option is wrong.
+the session files say which, where); 2 a session cannot be used (the others are still
+checked, and a failing property's 1 comes first) or an option is wrong; 130 interrupted
+(Ctrl-C): the checks finished so far are listed and their failures written.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
+import signal
 import sys
+import threading
 from pathlib import Path
+from types import FrameType, TracebackType
 from typing import Any
 
-from replay.check import Verdict, check_trace, write_failure
+from replay.check import Verdict, iter_check, write_failure
 from replay.divergence import EXIT_BAD_FILE
 from replay.engine import REAL
 from replay.exceptions import ReplayError
@@ -59,6 +65,46 @@ def session_files(paths: list[Path]) -> list[Path]:
     return out
 
 
+def out_problem(out: Path) -> str | None:
+    """Why shrunk failures could not be written under ``out`` (None if they can): said
+    before the search, not after it."""
+    p = out
+    while not p.exists() and p.parent != p:
+        p = p.parent
+    if not p.is_dir():
+        return (f"--out {out} is a file, not a folder" if p == out else
+                f"--out {out}: {p} is a file, not a folder")
+    if not os.access(p, os.W_OK | os.X_OK):
+        return f"--out {out}: cannot write in {p}"
+    return None
+
+
+class _CtrlC:
+    """Ctrl-C (SIGINT) during the search, taken as a request that the search acts on at its
+    next example.  The default KeyboardInterrupt is raised wherever Python happens to be,
+    and inside a garbage collector callback (Hypothesis keeps one) it is printed as
+    "Exception ignored" and lost: the check ran on to the end and exited 0.  A second
+    Ctrl-C interrupts at once."""
+
+    def __init__(self) -> None:
+        self.requested = False
+        self._old: Any = None
+
+    def __enter__(self) -> _CtrlC:
+        if threading.current_thread() is threading.main_thread():
+            self._old = signal.signal(signal.SIGINT, self._handler)
+        return self
+
+    def _handler(self, signum: int, frame: FrameType | None) -> None:
+        self.requested = True
+        signal.signal(signal.SIGINT, self._old)
+
+    def __exit__(self, kind: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        if self._old is not None:
+            signal.signal(signal.SIGINT, self._old)
+
+
 def _err(text: str) -> None:
     print(f"fourphase check: {text}", file=sys.stderr)
 
@@ -73,29 +119,43 @@ def main(args: argparse.Namespace) -> int:
     except KeyError as exc:
         _err(str(exc.args[0]))
         return EXIT_BAD_FILE
+    problem = out_problem(args.out)
+    if problem is not None:
+        _err(problem)
+        return EXIT_BAD_FILE
     files = session_files(args.sessions)
     if not files:
         _err("no session files found in " + ", ".join(map(str, args.sessions)))
         return EXIT_BAD_FILE
     traces = []
+    unusable: list[str] = []
     for f in files:
         try:
             trace, _ = trace_from_session(load_session(f))
         except ReplayError as exc:
             _err(str(exc))
-            return EXIT_BAD_FILE
+            unusable.append(str(f))
+            continue
         if not trace.batches:
             _err(f"{f}: no STATE batch to perturb")
-            return EXIT_BAD_FILE
+            unusable.append(str(f))
+            continue
         traces.append((f, trace))
     bar = None
-    if not args.no_progress:
+    if not args.no_progress and traces:
         from tqdm import tqdm
 
+        # not a terminal (a CI log): a line every 30 s, not ten a second
         bar = tqdm(total=len(traces) * len(props) * args.examples, unit="ex",
-                   desc="check", file=sys.stderr, dynamic_ncols=True, leave=True)
+                   desc="check", file=sys.stderr, dynamic_ncols=True, leave=True,
+                   mininterval=0.1 if sys.stderr.isatty() else 30.0)
+    ctrl_c = _CtrlC()
+    running = [""]
 
     def progress(prop: str, phase: str) -> None:
+        if ctrl_c.requested:
+            raise KeyboardInterrupt
+        running[0] = prop
         if bar is not None:
             if phase == "shrink" and bar.n >= bar.total:
                 bar.total += 1
@@ -103,21 +163,38 @@ def main(args: argparse.Namespace) -> int:
             bar.update(1)
 
     verdicts: list[Verdict] = []
-    try:
-        for f, trace in traces:
-            verdicts.extend(check_trace(trace, source=str(f), properties=props,
+    interrupted = None
+    with ctrl_c:
+        try:
+            for f, trace in traces:
+                try:
+                    for v in iter_check(trace, source=str(f), properties=props,
                                         examples=args.examples, seed=args.seed, system=system,
-                                        max_ops=args.max_ops, progress=progress))
-    except ReplayError as exc:
-        _err(str(exc))
-        return EXIT_BAD_FILE
-    finally:
-        if bar is not None:
-            bar.close()
-    return _table(verdicts, args)
+                                        max_ops=args.max_ops, progress=progress):
+                        verdicts.append(v)
+                except ReplayError as exc:
+                    _err(str(exc))
+                    unusable.append(str(f))
+        except KeyboardInterrupt:
+            interrupted = f"{running[0]} on {f}"
+        finally:
+            if bar is not None:
+                bar.close()
+    code = _table(verdicts, args, complete=not unusable and interrupted is None)
+    if interrupted is not None:
+        _err(f"interrupted (Ctrl-C) during {interrupted}: {len(verdicts)} of "
+             f"{len(traces) * len(props)} checks done (listed above), the rest not run")
+        return 130
+    if unusable:
+        _err(f"{len(unusable)} of {len(files)} session files could not be used (not checked): "
+             + ", ".join(unusable))
+        return code or EXIT_BAD_FILE
+    return code
 
 
-def _table(verdicts: list[Verdict], args: argparse.Namespace) -> int:
+def _table(verdicts: list[Verdict], args: argparse.Namespace, complete: bool = True) -> int:
+    if not verdicts:
+        return 0
     width = max(len(v.prop) for v in verdicts)
     failed = [v for v in verdicts if v.failure is not None]
     by_source: dict[str, list[Verdict]] = {}
@@ -129,15 +206,27 @@ def _table(verdicts: list[Verdict], args: argparse.Namespace) -> int:
         for v in vs:
             print(f"  {v.prop:<{width}}  {v.examples:>8}  {v.word}")
     if failed:
-        args.out.mkdir(parents=True, exist_ok=True)
         print(f"\n{len(failed)} failure(s), each shrunk and written as a session:")
+        unwritten = None
         for v in failed:
             assert v.failure is not None
-            name = f"{Path(v.source).stem}-{v.prop}-seed{args.seed}.mcap"
-            path = write_failure(v.failure, args.out / name, source=v.source, seed=args.seed)
             print(f"  {v.prop}: {v.failure.message}")
             print(f"    example: {v.failure.example.describe()}")
+            name = f"{Path(v.source).stem}-{v.prop}-seed{args.seed}.mcap"
+            try:
+                args.out.mkdir(parents=True, exist_ok=True)
+                path = write_failure(v.failure, args.out / name, source=v.source,
+                                     seed=args.seed)
+            except OSError as exc:
+                unwritten = exc.strerror or str(exc)
+                print(f"    session: NOT WRITTEN ({unwritten}): {args.out / name}")
+                continue
             print(f"    session: {path}  (fourphase replay {path})")
+        if unwritten is not None:
+            _err(f"cannot write the shrunk failures in {args.out} ({unwritten}); the same "
+                 f"--seed {args.seed} finds them again")
         return 1
-    print(f"\nevery property holds ({len(verdicts)} checks, seed {args.seed})")
+    print(f"\nevery property holds ({len(verdicts)} checks, seed {args.seed})"
+          if complete else f"\nevery property checked holds ({len(verdicts)} checks, seed "
+          f"{args.seed})")
     return 0

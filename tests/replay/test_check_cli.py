@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import errno
+import gc
 import shutil
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -69,3 +72,87 @@ def test_the_same_seed_draws_the_same_examples(capsys: pytest.CaptureFixture[str
     first = capsys.readouterr().out
     fourphase(args)
     assert capsys.readouterr().out == first
+
+
+def test_a_bad_session_among_good_ones_is_named_and_the_good_ones_are_still_checked(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    (tmp_path / "empty.mcap").write_bytes(b"")
+    code = fourphase(["check", str(SIMS[0]), str(tmp_path / "empty.mcap"), str(SIMS[1]),
+                      "--examples", "2", "--property", "valve_modes_and_duties",
+                      "--out", str(tmp_path), "--no-progress"])
+    out = capsys.readouterr()
+    assert code == 2
+    assert str(SIMS[0]) in out.out and str(SIMS[1]) in out.out
+    assert out.out.count("  holds\n") == 2 and "every property checked holds" in out.out
+    assert "empty.mcap is empty" in out.err
+    assert f"1 of 3 session files could not be used (not checked): {tmp_path}" in out.err
+
+
+def test_a_failing_property_outranks_an_unusable_session_in_the_exit_code(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    (tmp_path / "empty.mcap").write_bytes(b"")
+    code = fourphase(["check", str(tmp_path / "empty.mcap"), str(RUN), "--examples", "60",
+                      "--system", "fault:protect_loses", "--property", "protect_wins",
+                      "--out", str(tmp_path / "f"), "--no-progress"])
+    assert code == 1 and "FAILS" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("out, says", [("file", "is a file, not a folder"),
+                                       ("file/sub", "file is a file, not a folder")])
+def test_an_out_that_cannot_be_a_folder_is_refused_before_the_search(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str], out: str, says: str) -> None:
+    (tmp_path / "file").write_text("")
+    code = fourphase(["check", str(RUN), "--out", str(tmp_path / out), "--no-progress"])
+    text = capsys.readouterr()
+    assert code == 2 and says in text.err and text.out == ""
+
+
+def test_failures_that_cannot_be_written_are_still_reported_with_their_example(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str],
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    def disk_full(*_: object, **__: object) -> Path:
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr("replay.check_cli.write_failure", disk_full)
+    code = fourphase(["check", str(RUN), "--examples", "60", "--out", str(tmp_path),
+                      "--system", "fault:protect_loses", "--property", "protect_wins",
+                      "--no-progress"])
+    out = capsys.readouterr()
+    assert code == 1 and "Traceback" not in out.err
+    assert "Protect triggered" in out.out and "example: batches" in out.out
+    assert "NOT WRITTEN (No space left on device)" in out.out
+    assert "cannot write the shrunk failures" in out.err and "--seed 0" in out.err
+
+
+def test_ctrl_c_stops_the_check_and_lists_the_checks_done_even_inside_the_gc(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    # a KeyboardInterrupt raised in a garbage collector callback (Hypothesis keeps one) is
+    # printed as "Exception ignored" and lost: Ctrl-C must not depend on where it lands
+    seen = [0]
+
+    def ctrl_c_in_the_gc(phase: str, info: dict[str, int]) -> None:
+        seen[0] += 1
+        if seen[0] == 300:
+            signal.raise_signal(signal.SIGINT)
+
+    gc.callbacks.append(ctrl_c_in_the_gc)
+    try:
+        code = fourphase(["check", str(SIMS[0]), "--examples", "150", "--out", str(tmp_path),
+                          "--no-progress"])
+    finally:
+        gc.callbacks.remove(ctrl_c_in_the_gc)
+    out = capsys.readouterr()
+    assert seen[0] >= 300, "the gc never ran: the test proves nothing"
+    assert code == 130, out.out
+    assert "every property holds" not in out.out
+    assert "interrupted (Ctrl-C) during" in out.err and "checks done (listed above)" in out.err
+
+
+def test_a_progress_bar_that_is_not_on_a_terminal_does_not_flood_the_log(tmp_path: Path) -> None:
+    out = subprocess.run([sys.executable, "-m", "gateway.cli", "check", str(SIMS[0]),
+                          "--examples", "40", "--property", "valve_modes_and_duties",
+                          "--property", "protect_wins", "--out", str(tmp_path)],
+                         capture_output=True, text=True, timeout=120, check=False)
+    assert out.returncode == 0, out.stderr
+    assert out.stderr.count("check:") <= 3, out.stderr  # the start and the end
+    assert "80/80" in out.stderr
