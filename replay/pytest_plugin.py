@@ -46,6 +46,14 @@ def pytest_configure(config: pytest.Config) -> None:
     for d in dirs:
         if not d.exists():
             raise pytest.UsageError(f"--fourphase-sessions {d}: no such file or folder")
+    if config.getoption("fourphase_examples") < 1:
+        raise pytest.UsageError("--fourphase-examples must be at least 1")
+    from replay.faults import system_named
+
+    try:
+        system_named(config.getoption("fourphase_system"))
+    except KeyError as exc:
+        raise pytest.UsageError(f"--fourphase-system: {exc.args[0]}") from None
     if config.args_source != pytest.Config.ArgsSource.ARGS:
         config.args[:] = [str(d) for d in dirs]  # only the sessions, not the test suite
     else:

@@ -2,18 +2,26 @@
 
 from __future__ import annotations
 
+import os
 import shutil
 import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 from .sessions import SIMS
+
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def pytest_run(cwd: Path, *args: str) -> subprocess.CompletedProcess[str]:
+    # the plugin of this checkout (not whichever one the venv is installed from)
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(
+        [str(ROOT), *filter(None, [os.environ.get("PYTHONPATH")])])}
     return subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider",
                            "-p", "no:randomly", *args], cwd=cwd, capture_output=True,
-                          text=True, timeout=300, check=False)
+                          text=True, timeout=300, check=False, env=env)
 
 
 def test_the_option_collects_one_test_per_property_and_session(tmp_path: Path) -> None:
@@ -65,3 +73,16 @@ def test_a_property_that_fails_reports_its_example_and_writes_the_session(tmp_pa
     assert "protect_wins fails after" in text and "example: batches" in text
     (written,) = (tmp_path / "failures").glob("*.mcap")
     assert written.name == "run-protect_wins-seed0.mcap"
+
+
+@pytest.mark.parametrize("option, says", [
+    (("--fourphase-examples", "0"), "--fourphase-examples must be at least 1"),
+    (("--fourphase-system", "nope"), "--fourphase-system: unknown system 'nope'; known:"),
+])
+def test_a_bad_option_is_a_usage_error_in_one_line(tmp_path: Path, option: tuple[str, str],
+                                                   says: str) -> None:
+    shutil.copy(SIMS[0], tmp_path / "walk.mcap")
+    out = pytest_run(tmp_path, "--fourphase-sessions", str(tmp_path), *option)
+    assert out.returncode == 4, out.stdout + out.stderr  # pytest's usage error
+    assert says in out.stderr and "Traceback" not in out.stdout + out.stderr
+    assert "passed" not in out.stdout
