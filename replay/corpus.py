@@ -106,7 +106,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, default=Path("tests/data"))
     ap.add_argument("--seconds", type=float, default=5.0, help="length of each session")
     args = ap.parse_args(argv)
-    args.out.mkdir(parents=True, exist_ok=True)
+    if not args.seconds > 0:
+        ap.error(f"--seconds must be more than 0, got {args.seconds}")
+    try:
+        args.out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        ap.error(f"--out {args.out}: cannot be a folder ({exc.strerror or exc})")
     with tempfile.TemporaryDirectory():
         made = record_sim(args.out, args.seconds)
         run = record_run(args.out, args.seconds)
