@@ -222,6 +222,9 @@ def _check_cmds(session: Session, own: set[int], rep: WireReport, stop_at_first:
     if len(wire) > len(records) and session.truncated:
         rep.notes.append(f"{len(wire) - len(records)} CMDs on /link/tx after the last /cmd: "
                          "cut off by the truncation")
+    elif wire and not records:  # the channel is missing, as in the re-run's "not recorded"
+        rep.notes.append(f"no /cmd recorded: the {len(wire)} CMDs on /link/tx are not "
+                         "compared")
     elif len(wire) > len(records):
         w2 = wire[len(records)]
         rep.divergences.append(Divergence(

@@ -179,3 +179,13 @@ def test_a_session_without_events_does_not_call_its_link_tx_missing(
     code, text = replay(bad, capsys)
     assert code == 0, text
     assert "no segment events" in text and "no raw bytes recorded (/link/tx)" not in text
+
+
+def test_a_run_session_without_cmd_compares_the_rest_and_is_not_an_input_divergence(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    bad = rewrite(RUN, tmp_path / "nocmd.mcap",
+                  lambda topic, i, data: None if topic == "/cmd" else data)
+    code, text = replay(bad, capsys)
+    assert code == 0, text
+    assert "no /cmd recorded: the" in text and "CMDs on /link/tx are not compared" in text
+    assert "(not recorded: /cmd)" in text
