@@ -26,6 +26,7 @@ from mcap.exceptions import McapError
 from mcap.reader import make_reader
 from mcap.records import Attachment, Channel, Chunk, Header, Message, Metadata
 from mcap.stream_reader import StreamReader, get_chunk_data_stream
+from zstandard import ZstdError
 
 from replay.exceptions import SessionContentError, SessionFileError
 
@@ -34,7 +35,7 @@ __all__ = ["MCAP_MAGIC", "RAW_TOPICS", "Session", "load_session"]
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 RAW_TOPICS = ("/link/rx", "/link/tx")
 _READ_ERRORS = (McapError, ValueError, EOFError, struct.error, KeyError, IndexError,
-                AssertionError, TypeError)
+                AssertionError, TypeError, ZstdError)  # (a damaged chunk fails to decompress)
 
 
 @dataclass

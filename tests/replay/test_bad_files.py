@@ -189,3 +189,23 @@ def test_a_run_session_without_cmd_compares_the_rest_and_is_not_an_input_diverge
     assert code == 0, text
     assert "no /cmd recorded: the" in text and "CMDs on /link/tx are not compared" in text
     assert "(not recorded: /cmd)" in text
+
+
+def test_a_damaged_chunk_in_the_middle_is_read_up_to_the_damage_not_a_traceback(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from mcap.reader import make_reader
+
+    with open(RUN, "rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None
+    chunks = sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset)
+    middle = chunks[len(chunks) // 2]
+    data = bytearray(RUN.read_bytes())
+    at = middle.chunk_start_offset + middle.chunk_length // 2  # inside its compressed bytes
+    data[at:at + 16] = bytes(b ^ 0xA5 for b in data[at:at + 16])
+    bad = tmp_path / "damaged.mcap"
+    bad.write_bytes(bytes(data))
+    session = load_session(bad)
+    assert session.truncated and f"near byte {middle.chunk_start_offset}" in session.problem
+    code, text = replay(bad, capsys)
+    assert code == 0 and "recovered" in text
