@@ -160,3 +160,52 @@ def test_a_command_message_of_bad_json_stops_the_replay_there_and_says_so(
     assert code == 2
     assert "/cmd message 77" in text and "not valid JSON" in text
     assert "the 77 steps before it were re-run" in text
+
+
+def test_a_run_session_without_link_tx_says_its_states_cannot_be_checked_not_that_they_differ(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    bad = rewrite(RUN, tmp_path / "notx.mcap",
+                  lambda topic, i, data: None if topic == "/link/tx" else data)
+    code, text = replay(bad, capsys)
+    assert code == 0, text
+    assert "input divergence" not in text
+    assert "which is not recorded: the recorded STATEs cannot be checked" in text
+
+
+def test_a_session_without_events_does_not_call_its_link_tx_missing(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    bad = rewrite(RUN, tmp_path / "noev.mcap",
+                  lambda topic, i, data: None if topic == "/events" else data)
+    code, text = replay(bad, capsys)
+    assert code == 0, text
+    assert "no segment events" in text and "no raw bytes recorded (/link/tx)" not in text
+
+
+def test_a_run_session_without_cmd_compares_the_rest_and_is_not_an_input_divergence(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    bad = rewrite(RUN, tmp_path / "nocmd.mcap",
+                  lambda topic, i, data: None if topic == "/cmd" else data)
+    code, text = replay(bad, capsys)
+    assert code == 0, text
+    assert "no /cmd recorded: the" in text and "CMDs on /link/tx are not compared" in text
+    assert "(not recorded: /cmd)" in text
+
+
+def test_a_damaged_chunk_in_the_middle_is_read_up_to_the_damage_not_a_traceback(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from mcap.reader import make_reader
+
+    with open(RUN, "rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None
+    chunks = sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset)
+    middle = chunks[len(chunks) // 2]
+    data = bytearray(RUN.read_bytes())
+    at = middle.chunk_start_offset + middle.chunk_length // 2  # inside its compressed bytes
+    data[at:at + 16] = bytes(b ^ 0xA5 for b in data[at:at + 16])
+    bad = tmp_path / "damaged.mcap"
+    bad.write_bytes(bytes(data))
+    session = load_session(bad)
+    assert session.truncated and f"near byte {middle.chunk_start_offset}" in session.problem
+    code, text = replay(bad, capsys)
+    assert code == 0 and "recovered" in text
