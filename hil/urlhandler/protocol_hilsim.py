@@ -71,6 +71,9 @@ def device_for_url(url: str) -> tuple[VirtualDevice, bool]:
     unknown = set(query) - known
     if unknown:
         raise HilUrlError(f"hilsim: unknown option(s) {sorted(unknown)}; known: {sorted(known)}")
+    twice = sorted(k for k, values in query.items() if len(values) > 1)
+    if twice:
+        raise HilUrlError(f"hilsim: {', '.join(twice)} given more than once; give each once")
     with _registry_lock:
         if name in _registry:
             return _registry[name], False

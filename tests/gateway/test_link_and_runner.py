@@ -47,6 +47,14 @@ def test_an_unknown_hilsim_option_is_refused() -> None:
         open_port("hilsim://held?speed=3")
 
 
+@pytest.mark.parametrize("query", ["terrain=flat&terrain=uneven", "seed=1&seed=2"])
+def test_a_hilsim_option_given_twice_is_refused_rather_than_one_of_them_picked(
+    query: str,
+) -> None:
+    with pytest.raises(LinkError, match="given more than once"):
+        open_port(f"hilsim://robot?{query}")
+
+
 def test_the_loop_answers_every_sample_and_records_a_readable_session(
     device: tuple[str, VirtualDevice], tmp_path: Path
 ) -> None:
