@@ -84,6 +84,9 @@ def parse_can_url(url: str) -> CanUrl:
     if unknown:
         raise LinkError(f"{url!r}: unknown option(s) {sorted(unknown)}; known: bitrate, fd, "
                         "node, port (udp_multicast)")
+    twice = sorted(k for k, values in query.items() if len(values) > 1)
+    if twice:
+        raise LinkError(f"{url!r}: {', '.join(twice)} given more than once; give each once")
     try:
         node = int(query.get("node", ["1"])[0])
         fd = query.get("fd", ["1"])[0] not in ("0", "false", "no")
@@ -93,7 +96,10 @@ def parse_can_url(url: str) -> CanUrl:
         raise LinkError(f"{url!r}: node, bitrate and port must be integers ({exc})") from None
     if not 0 <= node <= 0x7F:
         raise LinkError(f"{url!r}: node must be 0..127")
-    channel = parts.path.lstrip("/") or "0"
+    channel = parts.path.lstrip("/")
+    if not channel:
+        raise LinkError(f"{url!r} names no bus: want can://{parts.netloc}/CHANNEL?node=1 "
+                        "(e.g. can://socketcan/can0, can://virtual/0)")
     if parts.netloc == "udp_multicast":
         _check_multicast_group(url, channel)
         if port is not None and not 1 <= port <= 65535:

@@ -39,7 +39,10 @@ def test_a_can_url_names_interface_channel_and_node() -> None:
 
 @pytest.mark.parametrize("url, why", [("can:///x", "not a CAN URL"),
                                       ("can://virtual/x?nod=1", "unknown option"),
-                                      ("can://virtual/x?node=300", "node must be")])
+                                      ("can://virtual/x?node=300", "node must be"),
+                                      ("can://socketcan", "names no bus"),
+                                      ("can://socketcan/?node=1", "names no bus"),
+                                      ("can://virtual/x?node=1&node=2", "more than once")])
 def test_a_bad_can_url_is_refused_clearly(url: str, why: str) -> None:
     with pytest.raises(LinkError, match=why):
         parse_can_url(url)
