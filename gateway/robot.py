@@ -527,6 +527,8 @@ def load_robot(path: str | Path | None = None) -> RobotDescription:
             where = str(path)
     except OSError as exc:
         raise RobotDescriptionError(f"cannot read robot description {path}: {exc}") from exc
+    except UnicodeDecodeError as exc:
+        raise RobotDescriptionError(f"{path}: not a TOML text file (not UTF-8: {exc})") from exc
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:

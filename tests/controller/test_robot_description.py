@@ -204,6 +204,15 @@ def test_a_file_that_is_not_toml_is_reported_with_its_path(tmp_path: Path) -> No
         load_robot(tmp_path / "missing.toml")
 
 
+def test_a_binary_file_given_as_the_robot_description_is_refused_naming_the_file(
+    tmp_path: Path,
+) -> None:
+    path = tmp_path / "firmware.hex.toml"
+    path.write_bytes(b"\xff\xfe\x00 not text")
+    with pytest.raises(RobotDescriptionError, match=r"firmware\.hex\.toml: not a TOML text file"):
+        load_robot(path)
+
+
 def test_errors_from_a_file_carry_its_path_and_the_root_class(tmp_path: Path) -> None:
     data = packaged()
     src = (resources.files("gateway") / "robots" / "peng2006.toml").read_text("utf-8")
