@@ -120,7 +120,9 @@ def calibrate(args: argparse.Namespace) -> int:
             if not only <= known:
                 raise UsageError(f"--only: unknown joint(s) {sorted(only - known)}; known: "
                                  "LF.alpha ... RB.delta")
-    except (UsageError, GatewayError, OSError) as exc:
+        config = RunnerConfig(duration_s=None, device=Config(rate_hz=robot.tick_hz),
+                              operator=interactive, reconnect_s=10.0, pings=1)
+    except (UsageError, GatewayError, OSError, ValueError) as exc:
         return refuse(str(exc))
     program = CalibrationProgram(robot, auto_go=args.yes, duty=args.duty, only=only,
                                  tell=lambda line: print(line, flush=True))
@@ -128,8 +130,6 @@ def calibrate(args: argparse.Namespace) -> int:
         link = SerialLink.open(url, baudrate=args.baud)
     except GatewayError as exc:
         return refuse(str(exc))
-    config = RunnerConfig(duration_s=None, device=Config(rate_hz=robot.tick_hz),
-                          operator=interactive, reconnect_s=10.0, pings=1)
     runner = GatewayRunner(link, program, None, config,
                            announce=lambda line: print(f"  {line}", flush=True))
     print(f"calibrating {len(program.results)} joint(s) on {url}; space = e-stop, q = quit",

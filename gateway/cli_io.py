@@ -54,7 +54,10 @@ def io_panel(args: argparse.Namespace) -> int:
         robot = load_robot(args.robot)
         if args.log is not None:
             check_log_path(args.log)
-    except (GatewayError, OSError) as exc:
+        config = RunnerConfig(duration_s=None, device=Config(rate_hz=robot.tick_hz),
+                              operator=True, arm_at_start=False, walk_at_start=True,
+                              reconnect_s=30.0)
+    except (GatewayError, OSError, ValueError) as exc:
         return refuse(str(exc))
     url = stand_port(args.port)
     try:
@@ -71,8 +74,6 @@ def io_panel(args: argparse.Namespace) -> int:
             return refuse(str(exc))
     program = JogProgram(robot, max_duty=args.max_duty)
     console = ConsoleProcess("io")
-    config = RunnerConfig(duration_s=None, device=Config(rate_hz=robot.tick_hz), operator=True,
-                          arm_at_start=False, walk_at_start=True, reconnect_s=30.0)
     runner = GatewayRunner(link, program, recorder, config, operator=console.endpoint,
                            announce=console.announce)
     summary = runner.run()

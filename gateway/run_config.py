@@ -75,6 +75,11 @@ class RunnerConfig:
             raise ValueError(f"rearm must be 'operator' or 'auto', got {self.rearm!r}")
         if not (math.isfinite(self.reconnect_s) and self.reconnect_s >= 0):
             raise ValueError(f"reconnect_s must be a finite number >= 0, got {self.reconnect_s}")
+        rate, t2 = self.device.rate_hz, self.device.t2_watchdog_ms
+        if rate * t2 <= 1000:  # one command per sample: a sample period >= T2 trips it
+            raise ValueError(f"a sample rate of {rate} Hz (robot.tick_hz) is too slow for the "
+                             f"device's watchdog: a command only every {1000 / max(rate, 1):g} ms"
+                             f" lets T2 = {t2} ms latch it SAFE; give more than {1000 // t2} Hz")
 
     def policy(self) -> LoopPolicy:
         return LoopPolicy(self.miss_window, self.miss_budget, self.link_loss_s,

@@ -70,6 +70,20 @@ def test_an_existing_log_file_is_refused_before_the_port_is_opened(
     assert (in_tmp / "old.mcap").read_bytes() == b"precious"
 
 
+def test_a_robot_sampled_too_slowly_for_the_device_watchdog_is_refused_before_the_port_opens(
+    capsys: pytest.CaptureFixture[str], in_tmp: Path,
+) -> None:
+    from importlib.resources import files
+
+    src = (files("gateway") / "robots" / "peng2006.toml").read_text("utf-8")
+    (in_tmp / "slow.toml").write_text(src.replace("tick_hz = 200", "tick_hz = 10"), "utf-8")
+    code, out, err = run(["--robot", "slow.toml", "--duration", "0.5"], capsys)
+    assert code == 2, out + err
+    assert "10 Hz (robot.tick_hz) is too slow for the device's watchdog" in err
+    assert "give more than 10 Hz" in err and "device:" not in out
+    assert not (in_tmp / "sessions").exists()
+
+
 @realtime
 def test_seed_zero_is_a_seed_like_any_other(capsys: pytest.CaptureFixture[str],
                                             in_tmp: Path) -> None:
