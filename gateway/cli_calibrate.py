@@ -29,6 +29,7 @@ from gateway.calibration import CalibrationProgram, drift, write_robot
 from gateway.cli_run import UsageError, add_stand_port, is_simulated, stand_port
 from gateway.exceptions import GatewayError
 from gateway.link import SerialLink
+from gateway.recorder import check_folder_writable
 from gateway.runner import GatewayRunner, RunnerConfig
 
 
@@ -105,8 +106,11 @@ def calibrate(args: argparse.Namespace) -> int:
         if not args.yes and not interactive:
             raise UsageError("calibrating needs an operator at a terminal to confirm each "
                              "joint (or --yes for a simulated robot)")
+        if args.out.is_dir():
+            raise UsageError(f"--out {args.out} is a directory; give a file name")
         if args.out.exists() and not args.force:
             raise UsageError(f"{args.out} exists; give --force to overwrite it")
+        check_folder_writable(args.out)
         if not 10 <= args.duty <= 100:
             raise UsageError(f"--duty must be within 10..100, got {args.duty}")
         robot = load_robot(args.robot)
@@ -157,6 +161,7 @@ def calibrate(args: argparse.Namespace) -> int:
                   f"{row['d_max']:+d} counts ({row['percent']:.1f} % of its range)")
     try:
         new_text, _ = write_robot(text, program.results)
+        args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(new_text, encoding="utf-8")
     except (GatewayError, OSError) as exc:
         print(f"fourphase calibrate: could not write {args.out}: {exc}", file=sys.stderr)

@@ -60,15 +60,33 @@ def code_version() -> str:
 def check_log_path(path: str | os.PathLike[str], *, overwrite: bool = False) -> Path:
     """Refuse a session log path that cannot be used, before anything is created.
 
-    Raises :class:`RecorderError` if the file exists (and ``overwrite`` is off), or if it
-    names a directory.  The directory is not created here.
+    Raises :class:`RecorderError` if the file exists (and ``overwrite`` is off), if it
+    names a directory, or if its directory cannot be made or written
+    (:func:`check_folder_writable`).  The directory is not created here.
     """
     p = Path(path)
     if p.is_dir():
         raise RecorderError(f"{p} is a directory; give a file name for the session log")
     if p.exists() and not overwrite:
         raise RecorderError(f"{p} exists; choose another --log file or remove it")
+    check_folder_writable(p)
     return p
+
+
+def check_folder_writable(path: Path) -> None:
+    """Refuse a file whose folder cannot be made or written, before anything is created.
+
+    The nearest folder of ``path`` that exists must be a directory this process may write
+    in (a regular file in the way, or a read-only place, raises :class:`RecorderError`).
+    """
+    folder = path.parent
+    while not folder.exists() and folder != folder.parent:
+        folder = folder.parent
+    if not folder.is_dir():
+        raise RecorderError(f"cannot write {path}: {folder} is not a directory")
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise RecorderError(f"cannot write {path}: {folder} is not writable (read-only or "
+                            "no permission)")
 
 
 class SessionRecorder:

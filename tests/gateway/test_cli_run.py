@@ -84,6 +84,16 @@ def test_a_robot_sampled_too_slowly_for_the_device_watchdog_is_refused_before_th
     assert not (in_tmp / "sessions").exists()
 
 
+def test_a_log_under_a_regular_file_is_refused_before_the_port_is_opened(
+    capsys: pytest.CaptureFixture[str], in_tmp: Path,
+) -> None:
+    (in_tmp / "notes").write_text("precious")
+    code, out, err = run(["--log", "notes/s.mcap", "--duration", "0.5"], capsys)
+    assert code == 2, out + err
+    assert "cannot write notes/s.mcap: notes is not a directory" in err
+    assert "device:" not in out and (in_tmp / "notes").read_text() == "precious"
+
+
 @realtime
 def test_seed_zero_is_a_seed_like_any_other(capsys: pytest.CaptureFixture[str],
                                             in_tmp: Path) -> None:

@@ -156,6 +156,35 @@ def test_calibrate_refuses_bad_input_before_moving_anything(argv: list[str], mes
     assert not (tmp_path / "r.toml").exists()
 
 
+@pytest.mark.parametrize(("out", "message"), [
+    ("a-folder", "--out {tmp}/a-folder is a directory"),
+    ("a-file/robot.toml", "{tmp}/a-file is not a directory"),
+])
+def test_calibrate_refuses_an_out_file_it_could_not_write_before_moving_anything(
+    out: str, message: str, tmp_path: Path,
+) -> None:
+    (tmp_path / "a-folder").mkdir()
+    (tmp_path / "a-file").write_text("precious")
+    proc = subprocess.run([*FOURPHASE, "calibrate", "--yes", "--force", "--only", "LF.alpha",
+                           "--out", str(tmp_path / out)],
+                          capture_output=True, text=True, timeout=60, check=False)
+    assert proc.returncode == 2, proc.stdout + proc.stderr
+    assert message.format(tmp=tmp_path) in proc.stderr and "Traceback" not in proc.stderr
+    assert "calibrating" not in proc.stdout  # nothing was driven
+    assert (tmp_path / "a-file").read_text() == "precious"
+
+
+@pytest.mark.hil
+@realtime
+def test_calibrate_makes_the_folder_of_its_out_file(tmp_path: Path) -> None:
+    out = tmp_path / "robots" / "new" / "robot.toml"
+    proc = subprocess.run([*FOURPHASE, "calibrate", "--yes", "--only", "LF.alpha",
+                           "--out", str(out)],
+                          capture_output=True, text=True, timeout=120, check=False)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert load_robot(out).name == "peng2006"
+
+
 def test_calibrate_will_not_overwrite_a_robot_file(tmp_path: Path) -> None:
     out = tmp_path / "robot.toml"
     out.write_text("precious")
