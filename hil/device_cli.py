@@ -4,9 +4,9 @@ The first line printed is the pty path (``/dev/pts/N``); open it with the gatewa
 (``fourphase run --port /dev/pts/N``), pyserial, or a terminal program.  Runs until
 interrupted (or for ``--duration`` seconds).
 
-``--link PATH`` also makes ``PATH`` a symlink to the pty (replacing an old one), as udev's
-``/dev/serial/by-id/...`` names a USB board: a device served again after a restart is found
-at the same path, so a gateway's reconnect reaches it.
+``--link PATH`` also makes ``PATH`` a symlink to the pty (replacing an old link, never a
+file), as udev's ``/dev/serial/by-id/...`` names a USB board: a device served again after
+a restart is found at the same path, so a gateway's reconnect reaches it.
 """
 
 from __future__ import annotations

@@ -15,6 +15,7 @@ core's next deadline or until the host sends bytes.  Two ways in:
 from __future__ import annotations
 
 import contextlib
+import errno
 import os
 import select
 import threading
@@ -79,8 +80,12 @@ def point_link(link: Path, target: str) -> None:
     Raises
     ------
     OSError
-        The link cannot be made (no such folder, no permission).
+        The link cannot be made (no such folder, no permission), or ``link`` is something
+        other than a symlink (a file of the user's): that is never replaced.
     """
+    if os.path.lexists(link) and not os.path.islink(link):
+        raise FileExistsError(errno.EEXIST, "it exists and is not a symlink (left alone)",
+                              str(link))
     tmp = link.with_name(f"{link.name}.{os.getpid()}.tmp")
     tmp.unlink(missing_ok=True)
     os.symlink(target, tmp)

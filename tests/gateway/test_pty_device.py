@@ -79,3 +79,18 @@ def test_serve_names_the_link_it_could_not_make_and_exits_2(tmp_path: Path) -> N
     assert proc.returncode == 2
     assert f"cannot make {bad} point at the pty" in proc.stderr
     assert "Traceback" not in proc.stderr
+
+
+def test_serve_never_replaces_a_file_that_is_not_a_symlink_with_its_link(
+    tmp_path: Path,
+) -> None:
+    notes = tmp_path / "robot.toml"
+    notes.write_text("precious")
+    proc = subprocess.run(
+        [sys.executable, "-m", "gateway.cli", "device", "serve", "--plant", "held",
+         "--duration", "1", "--link", str(notes)],
+        capture_output=True, text=True, timeout=30)
+    assert proc.returncode == 2, proc.stdout + proc.stderr
+    assert f"cannot make {notes} point at the pty" in proc.stderr
+    assert "not a symlink" in proc.stderr and "Traceback" not in proc.stderr
+    assert notes.read_text() == "precious"
