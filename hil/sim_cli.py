@@ -11,12 +11,15 @@ switches, unfinished swings, stance-foot slide) after the summary.  With ``--lea
 and no ``--duration``, it runs the thesis's 2000 learning steps; ``--trace-lambda L``
 learns by Sarsa(λ) and ``--refine`` refines the action grid coarse to fine (both imply
 ``--learn``; they set ``learner.trace_lambda`` / ``learner.refine`` of the robot
-description, ``docs/controller.md``).
+description, ``docs/controller.md``).  While recording, a SIGINT, SIGTERM or SIGHUP ends
+the run and finishes the file (its summary and index) before exiting with 128 + N.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import math
 import sys
 import time
 from typing import Any
@@ -26,6 +29,7 @@ from gateway.controller import StepResult
 from gateway.exceptions import GatewayError
 from gateway.robot import load_robot
 from gateway.schemas import cmd_to_json, state_to_json
+from gateway.signals import StopSignals
 from hil.closed_loop import SimState, run
 from hil.exceptions import HilError
 from hil.model.robot import RobotModel
@@ -46,10 +50,10 @@ def register(subparsers: Any) -> None:
         default="flat",
         help="flat | incline | decline | uneven | slope:DEG | obstacles:MM (default flat)",
     )
-    p.add_argument("--duration", type=float, default=None, metavar="S",
+    p.add_argument("--duration", type=_duration, default=None, metavar="S",
                    help="robot seconds to walk (default 60; with --learn: 2000 learning steps)")
     mode = p.add_mutually_exclusive_group()
-    mode.add_argument("--wci", type=int, default=None, metavar="MS",
+    mode.add_argument("--wci", type=_wci, default=None, metavar="MS",
                       help="fixed walking cycle interval in ms (default: the robot's, 500)")
     mode.add_argument("--learn", action="store_true", help="let the Sarsa learner pick the WCI")
     p.add_argument("--seed", type=int, default=0, help="seed of the model and the learner")
@@ -62,6 +66,31 @@ def register(subparsers: Any) -> None:
     p.add_argument("--diagnose", action="store_true",
                    help="also report what in the model cost walking quality (hil.diagnostics)")
     p.set_defaults(func=main)
+
+
+def _duration(text: str) -> float:
+    """``--duration``, checked before anything (a ``--log`` file) is created."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not (math.isfinite(v) and 0 < v <= 24 * 3600):
+        raise argparse.ArgumentTypeError(f"must be within (0, 86400] seconds, got {text}")
+    return v
+
+
+def _wci(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+    if not 1 <= v <= 10_000:
+        raise argparse.ArgumentTypeError(f"must be within 1..10000 ms, got {v}")
+    return v
+
+
+class _Stopped(Exception):
+    """A stop signal arrived while recording: end the run and finish the file."""
 
 
 class _Pacer:
@@ -143,15 +172,33 @@ def main(args: argparse.Namespace) -> int:
             print(f"fourphase sim: {exc}", file=sys.stderr)
             return 2
         hooks.append(_Logger(recorder))
+    signals = StopSignals()
+    last_t_us = 0
+
+    def stop_on_signal(state: SimState, res: StepResult, model: RobotModel) -> None:
+        nonlocal last_t_us
+        last_t_us = state.t_us
+        if signals.signal is not None:
+            raise _Stopped
+
+    if recorder is not None:  # a signal must not leave the file without its end
+        hooks.append(stop_on_signal)
 
     def on_step(state: SimState, res: StepResult, model: RobotModel) -> None:
         for h in hooks:
             h(state, res, model)
 
     try:
-        result = run(terrain, duration_s=duration, cycles=cycles, wci_ms=args.wci,
-                     learn=args.learn, seed=args.seed, robot=robot,
-                     on_step=on_step if hooks else None)
+        with signals if recorder is not None else contextlib.nullcontext():
+            result = run(terrain, duration_s=duration, cycles=cycles, wci_ms=args.wci,
+                         learn=args.learn, seed=args.seed, robot=robot,
+                         on_step=on_step if hooks else None)
+    except _Stopped:
+        assert recorder is not None and signals.signal is not None
+        recorder.close({"stop_reason": signals.text()}, last_t_us * 1000)
+        print(f"fourphase sim: {signals.text()} at {last_t_us / 1e6:.1f} s of robot time; "
+              f"session written to {args.log}", file=sys.stderr)
+        return 128 + signals.signal
     except (HilError, GatewayError) as exc:
         if recorder is not None:
             recorder.close()

@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import signal
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -115,3 +119,38 @@ def test_fourphase_sim_records_a_session(tmp_path: Path) -> None:
     assert summary is not None
     topics = {ch.topic for ch in summary.channels.values()}
     assert {"/state", "/cmd", "/observation"} <= topics
+
+
+@pytest.mark.parametrize("argv", [["--duration", "0"], ["--duration", "nan"],
+                                  ["--duration", "-3"], ["--wci", "0"]])
+def test_fourphase_sim_refuses_a_bad_flag_before_it_creates_the_log(
+    argv: list[str], tmp_path: Path, capsys: pytest.CaptureFixture[str],
+) -> None:
+    log = tmp_path / "s.mcap"
+    with pytest.raises(SystemExit) as refused:
+        fourphase(["sim", *argv, "--log", str(log)])
+    assert refused.value.code == 2
+    assert f"argument {argv[0]}: must be within" in capsys.readouterr().err
+    assert not log.exists(), "the corrected command can use the same --log"
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_a_signal_during_fourphase_sim_log_finishes_the_file_and_exits_128_plus_n(
+    sig: signal.Signals, tmp_path: Path,
+) -> None:
+    from replay.reader import load_session
+
+    log = tmp_path / "s.mcap"
+    proc = subprocess.Popen([sys.executable, "-m", "gateway.cli", "sim", "--duration", "3000",
+                             "--log", str(log)], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 30
+    while (not log.exists() or log.stat().st_size < 100_000) and time.monotonic() < deadline:
+        time.sleep(0.1)  # recording: past the first flushes
+    proc.send_signal(sig)
+    _, err = proc.communicate(timeout=30)
+    assert proc.returncode == 128 + sig, err
+    assert f"stopped by {sig.name}" in err and f"session written to {log}" in err
+    session = load_session(log)
+    assert not session.truncated, "the file has its summary and index"
+    assert session.topic("/summary")[-1][1] == {"stop_reason": f"stopped by {sig.name}"}
