@@ -10,12 +10,53 @@ imports only firmware_proto) while ``hil`` and ``replay`` add ``sim``, ``firmwar
 from __future__ import annotations
 
 import argparse
+import contextlib
+import os
 import sys
 from collections.abc import Callable, Sequence
 from importlib.metadata import entry_points
-from typing import Any
+from typing import Any, TextIO
 
 Register = Callable[[Any], None]
+
+
+class QuietWhenGone:
+    """stdout that falls silent when its reader goes away (``fourphase run | head``).
+
+    What a command prints is for a person; the session log has it all.  A closed pipe must
+    not end a session, let alone as an internal error that e-stops the robot: the first
+    write that finds the reader gone points stdout at ``/dev/null`` and the command goes
+    on to its normal end.
+    """
+
+    def __init__(self, stream: TextIO) -> None:
+        self._stream = stream
+        self.gone = False
+
+    def write(self, text: str) -> int:
+        if not self.gone:
+            try:
+                self._stream.write(text)
+            except BrokenPipeError:
+                self._silence()
+        return len(text)
+
+    def flush(self) -> None:
+        if not self.gone:
+            try:
+                self._stream.flush()
+            except BrokenPipeError:
+                self._silence()
+
+    def _silence(self) -> None:
+        self.gone = True
+        with contextlib.suppress(OSError, ValueError):  # no file descriptor: just drop
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, self._stream.fileno())  # what is still buffered goes nowhere
+            os.close(devnull)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._stream, name)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -41,8 +82,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     if func is None:
         parser.print_help()
         return 2
+    out = sys.stdout if sys.stdout.isatty() else QuietWhenGone(sys.stdout)
     try:
-        return int(func(args))
+        with contextlib.redirect_stdout(out):
+            return int(func(args))
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130

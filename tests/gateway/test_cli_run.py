@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import io
 import json
+import sys
 from pathlib import Path
 
 import pytest
@@ -92,6 +94,32 @@ def test_a_log_under_a_regular_file_is_refused_before_the_port_is_opened(
     assert code == 2, out + err
     assert "cannot write notes/s.mcap: notes is not a directory" in err
     assert "device:" not in out and (in_tmp / "notes").read_text() == "precious"
+
+
+class ReaderThatLeaves(io.StringIO):
+    """A pipe whose reader goes away after ``lines`` lines (``fourphase run | head -2``)."""
+
+    def __init__(self, lines: int) -> None:
+        super().__init__()
+        self.left = lines
+
+    def write(self, text: str) -> int:
+        if self.left <= 0:
+            raise BrokenPipeError(32, "Broken pipe")
+        self.left -= text.count("\n")
+        return super().write(text)
+
+
+@realtime
+def test_a_reader_of_stdout_that_goes_away_neither_stops_nor_e_stops_the_session(
+    monkeypatch: pytest.MonkeyPatch, in_tmp: Path,
+) -> None:
+    monkeypatch.setattr(sys, "stdout", ReaderThatLeaves(lines=2))  # gone before the progress
+    code = main(["run", "--no-rt", "--duration", "1.5", "--log", "s.mcap"])
+    assert code == 0
+    summary = load_session(in_tmp / "s.mcap").topic("/summary")[-1][1]
+    assert (summary["outcome"], summary["stop_reason"]) == ("completed", "duration reached")
+    assert summary["safe_stop"] == "DISARM acknowledged"
 
 
 @realtime
