@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import math
 import os
 import sys
 import time
@@ -46,6 +47,10 @@ def register(sub: Any) -> None:
 
 def serve(args: argparse.Namespace) -> int:
     plant: Plant
+    if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
+        print(f"fourphase device serve: --duration must be a finite number > 0, got "
+              f"{args.duration:g}", file=sys.stderr)
+        return 2
     if args.plant == "held":
         plant = HeldPlant()
     elif args.plant == "stand":

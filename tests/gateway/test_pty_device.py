@@ -94,3 +94,14 @@ def test_serve_never_replaces_a_file_that_is_not_a_symlink_with_its_link(
     assert f"cannot make {notes} point at the pty" in proc.stderr
     assert "not a symlink" in proc.stderr and "Traceback" not in proc.stderr
     assert notes.read_text() == "precious"
+
+
+@pytest.mark.parametrize("duration", ["0", "-1", "nan", "inf"])
+def test_serve_refuses_a_duration_it_could_not_keep(duration: str) -> None:
+    proc = subprocess.run(
+        [sys.executable, "-m", "gateway.cli", "device", "serve", "--plant", "held",
+         "--duration", duration],
+        capture_output=True, text=True, timeout=30)
+    assert proc.returncode == 2, proc.stdout + proc.stderr
+    assert "--duration must be a finite number > 0" in proc.stderr
+    assert proc.stdout == "", "no pty was served"
