@@ -12,6 +12,7 @@ import contextlib
 import importlib
 import threading
 import time
+import urllib.parse
 from collections.abc import Callable
 from importlib.metadata import entry_points
 from typing import Any
@@ -54,6 +55,8 @@ def open_port(url: str, baudrate: int = DEFAULT_BAUD, timeout: float = 0.05, *,
         from gateway.can_link import open_can_port
 
         return open_can_port(url, timeout)
+    if url.startswith("socket://"):
+        _check_socket_url(url)
     register_url_handlers()
     try:
         return serial.serial_for_url(url, baudrate=baudrate, timeout=timeout,
@@ -64,7 +67,21 @@ def open_port(url: str, baudrate: int = DEFAULT_BAUD, timeout: float = 0.05, *,
             raise LinkBusyError(
                 f"{url} is in use by another program (another fourphase gateway?): one "
                 "writer per robot; stop the other one first. It was left alone.") from exc
-        raise LinkError(f"cannot open device {url!r}: {exc}") from exc
+        if "Inappropriate ioctl" in text:
+            text += " (not a serial port: a regular file?)"
+        raise LinkError(f"cannot open device {url!r}: {text}") from exc
+
+
+def _check_socket_url(url: str) -> None:
+    """pyserial's own complaints about a malformed ``socket://`` URL name no part of it."""
+    parts = urllib.parse.urlsplit(url)
+    try:
+        port = parts.port
+    except ValueError:
+        port = None
+    if not parts.hostname or port is None or not 1 <= port <= 65535:
+        raise LinkError(f"cannot open device {url!r}: want socket://HOST:PORT with PORT "
+                        "within 1..65535")
 
 
 class SerialLink:

@@ -37,6 +37,23 @@ def test_a_port_that_does_not_exist_gives_a_clear_error() -> None:
         open_port("/dev/ttyNOPE42")
 
 
+@pytest.mark.parametrize("url", ["socket://nohost", "socket://localhost:99999",
+                                 "socket://:4000", "socket://localhost:port"])
+def test_a_malformed_socket_url_is_refused_naming_the_form_it_wants(url: str) -> None:
+    with pytest.raises(LinkError, match=r"want socket://HOST:PORT with PORT within 1\.\.65535"):
+        open_port(url)
+
+
+def test_a_regular_file_given_as_the_port_is_said_not_to_be_a_serial_port(
+    tmp_path: Path,
+) -> None:
+    notes = tmp_path / "notes.txt"
+    notes.write_text("precious")
+    with pytest.raises(LinkError, match=r"not a serial port"):
+        open_port(str(notes))
+    assert notes.read_text() == "precious"
+
+
 def test_an_unknown_hilsim_device_name_is_refused_with_the_known_forms() -> None:
     with pytest.raises(LinkError, match="hilsim://robot"):
         open_port("hilsim://nobody-registered-this")
