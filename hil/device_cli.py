@@ -4,15 +4,16 @@ The first line printed is the pty path (``/dev/pts/N``); open it with the gatewa
 (``fourphase run --port /dev/pts/N``), pyserial, or a terminal program.  Runs until
 interrupted (or for ``--duration`` seconds).
 
-``--link PATH`` also makes ``PATH`` a symlink to the pty (replacing an old one), as udev's
-``/dev/serial/by-id/...`` names a USB board: a device served again after a restart is found
-at the same path, so a gateway's reconnect reaches it.
+``--link PATH`` also makes ``PATH`` a symlink to the pty (replacing an old link, never a
+file), as udev's ``/dev/serial/by-id/...`` names a USB board: a device served again after
+a restart is found at the same path, so a gateway's reconnect reaches it.
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
+import math
 import os
 import sys
 import time
@@ -46,6 +47,10 @@ def register(sub: Any) -> None:
 
 def serve(args: argparse.Namespace) -> int:
     plant: Plant
+    if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
+        print(f"fourphase device serve: --duration must be a finite number > 0, got "
+              f"{args.duration:g}", file=sys.stderr)
+        return 2
     if args.plant == "held":
         plant = HeldPlant()
     elif args.plant == "stand":

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import io
 import json
+import sys
 from pathlib import Path
 
 import pytest
@@ -68,6 +70,56 @@ def test_an_existing_log_file_is_refused_before_the_port_is_opened(
     code, _, err = run(["--log", "old.mcap", "--duration", "0.5"], capsys)
     assert code == 2 and "old.mcap exists" in err
     assert (in_tmp / "old.mcap").read_bytes() == b"precious"
+
+
+def test_a_robot_sampled_too_slowly_for_the_device_watchdog_is_refused_before_the_port_opens(
+    capsys: pytest.CaptureFixture[str], in_tmp: Path,
+) -> None:
+    from importlib.resources import files
+
+    src = (files("gateway") / "robots" / "peng2006.toml").read_text("utf-8")
+    (in_tmp / "slow.toml").write_text(src.replace("tick_hz = 200", "tick_hz = 10"), "utf-8")
+    code, out, err = run(["--robot", "slow.toml", "--duration", "0.5"], capsys)
+    assert code == 2, out + err
+    assert "10 Hz (robot.tick_hz) is too slow for the device's watchdog" in err
+    assert "give more than 10 Hz" in err and "device:" not in out
+    assert not (in_tmp / "sessions").exists()
+
+
+def test_a_log_under_a_regular_file_is_refused_before_the_port_is_opened(
+    capsys: pytest.CaptureFixture[str], in_tmp: Path,
+) -> None:
+    (in_tmp / "notes").write_text("precious")
+    code, out, err = run(["--log", "notes/s.mcap", "--duration", "0.5"], capsys)
+    assert code == 2, out + err
+    assert "cannot write notes/s.mcap: notes is not a directory" in err
+    assert "device:" not in out and (in_tmp / "notes").read_text() == "precious"
+
+
+class ReaderThatLeaves(io.StringIO):
+    """A pipe whose reader goes away after ``lines`` lines (``fourphase run | head -2``)."""
+
+    def __init__(self, lines: int) -> None:
+        super().__init__()
+        self.left = lines
+
+    def write(self, text: str) -> int:
+        if self.left <= 0:
+            raise BrokenPipeError(32, "Broken pipe")
+        self.left -= text.count("\n")
+        return super().write(text)
+
+
+@realtime
+def test_a_reader_of_stdout_that_goes_away_neither_stops_nor_e_stops_the_session(
+    monkeypatch: pytest.MonkeyPatch, in_tmp: Path,
+) -> None:
+    monkeypatch.setattr(sys, "stdout", ReaderThatLeaves(lines=2))  # gone before the progress
+    code = main(["run", "--no-rt", "--duration", "1.5", "--log", "s.mcap"])
+    assert code == 0
+    summary = load_session(in_tmp / "s.mcap").topic("/summary")[-1][1]
+    assert (summary["outcome"], summary["stop_reason"]) == ("completed", "duration reached")
+    assert summary["safe_stop"] == "DISARM acknowledged"
 
 
 @realtime
