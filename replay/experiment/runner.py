@@ -60,6 +60,45 @@ def parse_dask_address(address: str) -> str:
     return f"{m.group(1) or 'tcp'}://{m.group(2)}:{m.group(3)}"
 
 
+def _handshake(addr: str, timeout_s: float) -> None:
+    """Exchange Dask's handshake with ``addr``, the answer included, within ``timeout_s``.
+
+    ``distributed.Client`` bounds only the TCP connect: a port that accepts and never
+    answers (a firewall, a stray service) hangs it for good, and one that answers in another
+    protocol fails it with whatever its bytes decode to, then stalls the exit closing it.
+
+    Raises
+    ------
+    ExperimentError
+        No answer within ``timeout_s``, or an answer that is not Dask's.
+    """
+    import asyncio
+
+    import distributed.comm
+    import distributed.security
+
+    dist: Any = distributed  # (its API is untyped)
+    args = dist.security.Security().get_connection_args("client")
+
+    async def probe() -> None:
+        comm = await asyncio.wait_for(dist.comm.connect(addr, timeout=timeout_s, **args),
+                                      timeout_s)
+        await comm.close()
+
+    try:
+        asyncio.run(probe())
+    except (OSError, TimeoutError) as exc:
+        why = str(exc) or "the port accepts connections but does not answer as a scheduler"
+        raise ExperimentError(
+            f"cannot reach the Dask scheduler at {addr} within {timeout_s:g} s: {why}"
+        ) from None
+    except Exception as exc:  # its bytes decoded as Dask's: anything can come out
+        raise ExperimentError(
+            f"cannot reach the Dask scheduler at {addr}: what answers there is not a Dask "
+            f"scheduler ({type(exc).__name__})"
+        ) from None
+
+
 def _cost(task: Task) -> float:
     return task.cycles * (4.0 if task.learn else 1.0)
 
@@ -181,6 +220,7 @@ class DaskRunner(Runner):
         except ImportError as exc:  # pragma: no cover - a dependency of the package
             raise ExperimentError("--dask needs the 'distributed' package") from exc
         self._dist: Any = distributed  # (its API is untyped)
+        _handshake(addr, timeout_s)
         try:
             self._client: Any = self._dist.Client(addr, timeout=timeout_s, set_as_default=False)
         except (OSError, TimeoutError) as exc:

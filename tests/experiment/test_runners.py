@@ -6,6 +6,9 @@ The Dask tests start a ``distributed.LocalCluster`` bound to loopback (marker
 
 from __future__ import annotations
 
+import socket
+import threading
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -89,6 +92,50 @@ def test_a_dask_address_without_a_scheme_is_tcp() -> None:
 def test_an_unreachable_dask_scheduler_is_reported_not_waited_for() -> None:
     with pytest.raises(ExperimentError, match="cannot reach the Dask scheduler"):
         DaskRunner("tcp://127.0.0.1:9", timeout_s=1.0)
+
+
+@pytest.fixture
+def not_a_scheduler(request: pytest.FixtureRequest) -> Iterator[str]:
+    """A loopback port that accepts connections and then says ``request.param`` (bytes;
+    ``b""``: nothing at all), as a firewall or another service on the port would."""
+    server = socket.create_server(("127.0.0.1", 0))
+    held: list[socket.socket] = []
+
+    def serve() -> None:
+        while True:
+            try:
+                conn, _ = server.accept()
+            except OSError:
+                return
+            held.append(conn)
+            if request.param:
+                conn.sendall(request.param)
+
+    threading.Thread(target=serve, daemon=True).start()
+    yield f"tcp://127.0.0.1:{server.getsockname()[1]}"
+    server.close()
+    for conn in held:
+        conn.close()
+
+
+@pytest.mark.parametrize("not_a_scheduler", [b""], indirect=True)
+def test_a_port_that_accepts_but_never_answers_is_reported_not_waited_for(
+    not_a_scheduler: str,
+) -> None:
+    with pytest.raises(ExperimentError, match="does not answer as a scheduler"):
+        DaskRunner(not_a_scheduler, timeout_s=1.0)
+
+
+@pytest.mark.parametrize("not_a_scheduler", [b"SSH-2.0-OpenSSH_9.6\r\n" * 4], indirect=True)
+def test_a_port_that_answers_in_another_protocol_fails_in_one_line(
+    not_a_scheduler: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    code = fourphase(["experiment", "thesis", "--quick", "--no-progress",
+                      "--out", str(tmp_path / "r"), "--dask", not_a_scheduler])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert "is not a Dask scheduler" in err and "Traceback" not in err
+    assert len(err.strip().splitlines()) == 1
 
 
 def test_workers_and_dask_together_are_refused() -> None:
