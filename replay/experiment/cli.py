@@ -78,6 +78,10 @@ def run_thesis(plan: Plan, runner: Runner, *, progress: bool | None = None) -> R
     return results
 
 
+def _unwritable(path: Path, exc: OSError) -> ExperimentError:
+    return ExperimentError(f"cannot write the report to --out {path}: {exc.strerror or exc}")
+
+
 def _out_folder(path: Path) -> Path:
     try:
         path.mkdir(parents=True, exist_ok=True)
@@ -85,9 +89,7 @@ def _out_folder(path: Path) -> Path:
         probe.write_bytes(b"")
         probe.unlink()
     except OSError as exc:
-        raise ExperimentError(
-            f"cannot write the report to --out {path}: {exc.strerror or exc}"
-        ) from None
+        raise _unwritable(path, exc) from None
     return path
 
 
@@ -104,8 +106,11 @@ def thesis(args: argparse.Namespace) -> Report:
     plan = dataclasses.replace(plan, seeds=pool[:n])
     with make_runner(args.workers, args.dask) as runner:
         results = run_thesis(plan, runner, progress=False if args.no_progress else None)
-    report = build(results, out)
-    md, page = write(report, out)
+    try:  # (the folder was writable at the start; the disk may have filled since)
+        report = build(results, out)
+        md, page = write(report, out)
+    except OSError as exc:
+        raise _unwritable(out, exc) from None
     words = [v.word for v in report.verdicts]
     print(f"chapter 6 on {len(plan.seeds)} seeds: {len(results.all_outcomes())} runs on "
           f"{results.where} in {results.wall_s:.1f} s")

@@ -6,6 +6,7 @@ The Dask tests start a ``distributed.LocalCluster`` bound to loopback (marker
 
 from __future__ import annotations
 
+import errno
 import socket
 import threading
 from collections.abc import Iterator
@@ -173,3 +174,19 @@ def test_an_unwritable_report_folder_is_refused(
     code = fourphase(["experiment", "thesis", "--quick", "--out", str(blocker / "r")])
     err = capsys.readouterr().err
     assert code == 2 and "cannot write the report to --out" in err and "Traceback" not in err
+
+
+def test_a_disk_that_fills_while_the_runs_run_fails_in_one_line(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    def disk_full(*_: object) -> None:
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr("replay.experiment.cli.run_thesis", lambda *_, **__: None)
+    monkeypatch.setattr("replay.experiment.cli.build", disk_full)
+    code = fourphase(["experiment", "thesis", "--quick", "--workers", "1",
+                      "--out", str(tmp_path / "r")])
+    err = capsys.readouterr().err
+    assert code == 2 and "Traceback" not in err
+    assert err.strip() == (f"fourphase experiment thesis: cannot write the report to --out "
+                           f"{tmp_path / 'r'}: No space left on device")
