@@ -15,6 +15,7 @@ of a bisection), so that the workers are never idle while a search waits on one 
 
 from __future__ import annotations
 
+import logging
 import os
 import re
 import sys
@@ -230,6 +231,7 @@ class DaskRunner(Runner):
         info = self._client.scheduler_info()
         self.workers = sum(int(w.get("nthreads", 1)) for w in info.get("workers", {}).values())
         self.name = f"the Dask scheduler at {addr} ({len(info.get('workers', {}))} workers)"
+        self._addr = addr
         if self.workers < 1:
             self.close()
             raise ExperimentError(f"the Dask scheduler at {addr} has no workers")
@@ -252,17 +254,31 @@ class DaskRunner(Runner):
         submit = self._client.submit
         futures = self._dist.as_completed([submit(execute, t, pure=False) for t in todo],
                                           loop=self._client.loop)
-        for fut in futures:
+        for finished, fut in enumerate(futures):
             try:
                 outcome = fut.result()
             except Exception as exc:
+                if getattr(exc, "reason", None) == "scheduler-connection-lost":
+                    raise ExperimentError(
+                        f"lost the Dask scheduler at {self._addr} after {finished} of the "
+                        "runs (it stopped, or the network to it failed)"
+                    ) from None
                 raise ExperimentError(f"a run failed on a Dask worker: {exc!r}") from exc
             for t in _more(follow_up, outcome, bar):
                 futures.add(self._client.submit(execute, t, pure=False))
             yield outcome
 
     def close(self) -> None:
-        self._client.close()
+        # with the scheduler gone the client is still reconnecting; closing it cancels that,
+        # which distributed logs as an error with its traceback (the loss is reported already)
+        log = logging.getLogger("distributed.client")
+        level = log.level
+        if self._client.status == "connecting":
+            log.setLevel(logging.CRITICAL)
+        try:
+            self._client.close()
+        finally:
+            log.setLevel(level)
 
 
 def make_runner(workers: int | None = None, dask: str | None = None) -> Runner:

@@ -24,7 +24,7 @@ from replay.experiment.runner import (
     make_runner,
     parse_dask_address,
 )
-from replay.experiment.tasks import Task
+from replay.experiment.tasks import Outcome, Task
 
 TASKS = [
     Task("terrain", "flat", 101, 12),
@@ -62,6 +62,29 @@ def test_a_dask_local_cluster_gives_the_runs_of_this_process_bit_for_bit(
         with DaskRunner(cluster.scheduler_address) as runner:
             assert runner.workers == 2
             assert digests(runner.run(TASKS, progress=False)) == in_process
+
+
+@pytest.mark.experiment
+def test_a_dask_scheduler_lost_halfway_is_reported_as_lost_without_a_traceback(
+    capfd: pytest.CaptureFixture[str],
+) -> None:
+    from distributed import LocalCluster
+
+    cluster = LocalCluster(n_workers=1, threads_per_worker=1, processes=True,
+                           host="127.0.0.1", dashboard_address=None)
+
+    def stop_the_scheduler(_: Outcome) -> list[Task]:
+        cluster.close()
+        return []
+
+    try:
+        with (pytest.raises(ExperimentError, match=r"lost the Dask scheduler at tcp://127\.0"
+                                                   r"\.0\.1:\d+ after \d of the runs"),
+              DaskRunner(cluster.scheduler_address, timeout_s=1.0) as runner):
+            runner.run(TASKS, stop_the_scheduler, progress=False)
+    finally:
+        cluster.close()
+    assert "Traceback" not in capfd.readouterr().err
 
 
 def test_follow_ups_run_as_their_runs_finish_and_a_search_halves_its_bracket() -> None:
