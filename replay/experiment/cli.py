@@ -14,9 +14,12 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import signal
 import sys
+import threading
 import time
 from pathlib import Path
+from types import FrameType
 from typing import Any
 
 from replay.exceptions import ExperimentError
@@ -120,11 +123,35 @@ def thesis(args: argparse.Namespace) -> Report:
     return report
 
 
+class _Stopped(BaseException):
+    """SIGTERM or SIGHUP, raised where the main thread is, so that it unwinds as after
+    Ctrl-C: the runner's ``with`` releases the workers (by default SIGTERM would end this
+    process at once and leave its pool's processes behind, waiting for work for good)."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(signum)
+        self.signum = signum
+
+
+def _stop(signum: int, _frame: FrameType | None) -> None:
+    raise _Stopped(signum)
+
+
 def main(args: argparse.Namespace) -> int:
-    """Run ``fourphase experiment thesis``; the exit code."""
+    """Run ``fourphase experiment thesis``; the exit code (128 + N after signal N)."""
+    sigs = (signal.SIGTERM, signal.SIGHUP)
+    here = threading.current_thread() is threading.main_thread()
+    old = {sig: signal.signal(sig, _stop) for sig in sigs} if here else {}
     try:
         thesis(args)
     except ExperimentError as exc:
         print(f"fourphase experiment thesis: {exc}", file=sys.stderr)
         return 2
+    except _Stopped as stop:
+        print(f"fourphase experiment thesis: stopped by {signal.Signals(stop.signum).name}",
+              file=sys.stderr)
+        return 128 + stop.signum
+    finally:
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
     return 0

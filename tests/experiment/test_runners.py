@@ -7,8 +7,13 @@ The Dask tests start a ``distributed.LocalCluster`` bound to loopback (marker
 from __future__ import annotations
 
 import errno
+import os
+import signal
 import socket
+import subprocess
+import sys
 import threading
+import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -213,3 +218,31 @@ def test_a_disk_that_fills_while_the_runs_run_fails_in_one_line(
     assert code == 2 and "Traceback" not in err
     assert err.strip() == (f"fourphase experiment thesis: cannot write the report to --out "
                            f"{tmp_path / 'r'}: No space left on device")
+
+
+def children(pid: int) -> set[int]:
+    return {int(c) for c in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()}
+
+
+def test_sigterm_stops_the_experiment_with_its_pool_not_leaving_the_workers_behind(
+    tmp_path: Path,
+) -> None:
+    proc = subprocess.Popen([sys.executable, "-m", "gateway.cli", "experiment", "thesis",
+                             "--quick", "--workers", "2", "--no-progress",
+                             "--out", str(tmp_path / "r")],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 30
+    while len(workers := children(proc.pid)) < 2 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert len(workers) >= 2, "the pool never started"
+    proc.send_signal(signal.SIGTERM)
+    try:
+        _, err = proc.communicate(timeout=30)  # (left-behind workers hold its pipes open)
+        time.sleep(0.5)
+    finally:
+        left = {w for w in workers if Path(f"/proc/{w}").exists()}
+        for w in left:  # (so that a failure does not leave them either)
+            os.kill(w, signal.SIGKILL)
+    assert not left
+    assert proc.returncode == 128 + signal.SIGTERM
+    assert err.strip() == "fourphase experiment thesis: stopped by SIGTERM"
