@@ -37,6 +37,13 @@ from replay.experiment.runner import Runner, make_runner
 __all__ = ["main", "register", "run_thesis"]
 
 
+def _folder(text: str) -> Path:
+    # an empty --out (an unset "$DIR") would be Path(""), i.e. the current folder
+    if not text.strip():
+        raise argparse.ArgumentTypeError("expected a folder, got an empty name")
+    return Path(text)
+
+
 def register(subparsers: Any) -> None:
     """Add the ``experiment`` sub-command to the ``fourphase`` parser."""
     p = subparsers.add_parser(
@@ -51,7 +58,7 @@ def register(subparsers: Any) -> None:
     t.add_argument("--seeds", type=int, default=None, metavar="N",
                    help=f"verification seeds to run (1..{len(VERIFICATION_SEEDS)}; default "
                         "20, with --quick 2)")
-    t.add_argument("--out", type=Path, default=Path("experiment-thesis"), metavar="DIR",
+    t.add_argument("--out", type=_folder, default=Path("experiment-thesis"), metavar="DIR",
                    help="folder for report.md, report.html and figures/ (default "
                         "./experiment-thesis)")
     where = t.add_mutually_exclusive_group()

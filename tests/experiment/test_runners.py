@@ -204,6 +204,17 @@ def test_an_unwritable_report_folder_is_refused(
     assert code == 2 and "cannot write the report to --out" in err and "Traceback" not in err
 
 
+def test_an_empty_report_folder_is_refused_not_taken_as_the_current_one(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(SystemExit) as exit_:
+        fourphase(["experiment", "thesis", "--quick", "--workers", "1", "--out", ""])
+    assert exit_.value.code == 2
+    assert "argument --out: expected a folder, got an empty name" in capsys.readouterr().err
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_a_disk_that_fills_while_the_runs_run_fails_in_one_line(
     tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
 ) -> None:
