@@ -32,7 +32,7 @@ from replay.experiment.plan import (
     collect,
 )
 from replay.experiment.report import Report, build, write
-from replay.experiment.runner import Runner, make_runner
+from replay.experiment.runner import Runner, make_runner, parse_dask_address
 
 __all__ = ["main", "register", "run_thesis"]
 
@@ -111,6 +111,8 @@ def thesis(args: argparse.Namespace) -> Report:
                               f"{pool[0]}-{pool[-1]}), got {n}")
     if args.workers is not None and args.workers < 1:
         raise ExperimentError(f"--workers must be at least 1, got {args.workers}")
+    if args.dask is not None:
+        parse_dask_address(args.dask)  # (a malformed address must not leave --out behind)
     out = _out_folder(args.out)
     plan = Plan.short(n) if args.quick else Plan.thesis(n)
     plan = dataclasses.replace(plan, seeds=pool[:n])

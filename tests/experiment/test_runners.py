@@ -194,6 +194,15 @@ def test_bad_experiment_options_fail_in_one_line_without_a_traceback(
     assert len(err.strip().splitlines()) == 1
 
 
+def test_a_malformed_dask_address_creates_no_report_folder(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    code = fourphase(["experiment", "thesis", "--quick", "--dask", "tcp://nowhere",
+                      "--out", str(tmp_path / "r")])
+    assert code == 2 and "expected a scheduler address" in capsys.readouterr().err
+    assert not (tmp_path / "r").exists()
+
+
 def test_an_unwritable_report_folder_is_refused(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
