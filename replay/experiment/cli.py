@@ -14,9 +14,12 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import signal
 import sys
+import threading
 import time
 from pathlib import Path
+from types import FrameType
 from typing import Any
 
 from replay.exceptions import ExperimentError
@@ -29,9 +32,16 @@ from replay.experiment.plan import (
     collect,
 )
 from replay.experiment.report import Report, build, write
-from replay.experiment.runner import Runner, make_runner
+from replay.experiment.runner import Runner, make_runner, parse_dask_address
 
 __all__ = ["main", "register", "run_thesis"]
+
+
+def _folder(text: str) -> Path:
+    # an empty --out (an unset "$DIR") would be Path(""), i.e. the current folder
+    if not text.strip():
+        raise argparse.ArgumentTypeError("expected a folder, got an empty name")
+    return Path(text)
 
 
 def register(subparsers: Any) -> None:
@@ -48,7 +58,7 @@ def register(subparsers: Any) -> None:
     t.add_argument("--seeds", type=int, default=None, metavar="N",
                    help=f"verification seeds to run (1..{len(VERIFICATION_SEEDS)}; default "
                         "20, with --quick 2)")
-    t.add_argument("--out", type=Path, default=Path("experiment-thesis"), metavar="DIR",
+    t.add_argument("--out", type=_folder, default=Path("experiment-thesis"), metavar="DIR",
                    help="folder for report.md, report.html and figures/ (default "
                         "./experiment-thesis)")
     where = t.add_mutually_exclusive_group()
@@ -78,6 +88,10 @@ def run_thesis(plan: Plan, runner: Runner, *, progress: bool | None = None) -> R
     return results
 
 
+def _unwritable(path: Path, exc: OSError) -> ExperimentError:
+    return ExperimentError(f"cannot write the report to --out {path}: {exc.strerror or exc}")
+
+
 def _out_folder(path: Path) -> Path:
     try:
         path.mkdir(parents=True, exist_ok=True)
@@ -85,9 +99,7 @@ def _out_folder(path: Path) -> Path:
         probe.write_bytes(b"")
         probe.unlink()
     except OSError as exc:
-        raise ExperimentError(
-            f"cannot write the report to --out {path}: {exc.strerror or exc}"
-        ) from None
+        raise _unwritable(path, exc) from None
     return path
 
 
@@ -99,13 +111,18 @@ def thesis(args: argparse.Namespace) -> Report:
                               f"{pool[0]}-{pool[-1]}), got {n}")
     if args.workers is not None and args.workers < 1:
         raise ExperimentError(f"--workers must be at least 1, got {args.workers}")
+    if args.dask is not None:
+        parse_dask_address(args.dask)  # (a malformed address must not leave --out behind)
     out = _out_folder(args.out)
     plan = Plan.short(n) if args.quick else Plan.thesis(n)
     plan = dataclasses.replace(plan, seeds=pool[:n])
     with make_runner(args.workers, args.dask) as runner:
         results = run_thesis(plan, runner, progress=False if args.no_progress else None)
-    report = build(results, out)
-    md, page = write(report, out)
+    try:  # (the folder was writable at the start; the disk may have filled since)
+        report = build(results, out)
+        md, page = write(report, out)
+    except OSError as exc:
+        raise _unwritable(out, exc) from None
     words = [v.word for v in report.verdicts]
     print(f"chapter 6 on {len(plan.seeds)} seeds: {len(results.all_outcomes())} runs on "
           f"{results.where} in {results.wall_s:.1f} s")
@@ -115,11 +132,35 @@ def thesis(args: argparse.Namespace) -> Report:
     return report
 
 
+class _Stopped(BaseException):
+    """SIGTERM or SIGHUP, raised where the main thread is, so that it unwinds as after
+    Ctrl-C: the runner's ``with`` releases the workers (by default SIGTERM would end this
+    process at once and leave its pool's processes behind, waiting for work for good)."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(signum)
+        self.signum = signum
+
+
+def _stop(signum: int, _frame: FrameType | None) -> None:
+    raise _Stopped(signum)
+
+
 def main(args: argparse.Namespace) -> int:
-    """Run ``fourphase experiment thesis``; the exit code."""
+    """Run ``fourphase experiment thesis``; the exit code (128 + N after signal N)."""
+    sigs = (signal.SIGTERM, signal.SIGHUP)
+    here = threading.current_thread() is threading.main_thread()
+    old = {sig: signal.signal(sig, _stop) for sig in sigs} if here else {}
     try:
         thesis(args)
     except ExperimentError as exc:
         print(f"fourphase experiment thesis: {exc}", file=sys.stderr)
         return 2
+    except _Stopped as stop:
+        print(f"fourphase experiment thesis: stopped by {signal.Signals(stop.signum).name}",
+              file=sys.stderr)
+        return 128 + stop.signum
+    finally:
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
     return 0

@@ -15,6 +15,7 @@ of a bisection), so that the workers are never idle while a search waits on one 
 
 from __future__ import annotations
 
+import logging
 import os
 import re
 import sys
@@ -58,6 +59,45 @@ def parse_dask_address(address: str) -> str:
             "or 127.0.0.1:8786"
         )
     return f"{m.group(1) or 'tcp'}://{m.group(2)}:{m.group(3)}"
+
+
+def _handshake(addr: str, timeout_s: float) -> None:
+    """Exchange Dask's handshake with ``addr``, the answer included, within ``timeout_s``.
+
+    ``distributed.Client`` bounds only the TCP connect: a port that accepts and never
+    answers (a firewall, a stray service) hangs it for good, and one that answers in another
+    protocol fails it with whatever its bytes decode to, then stalls the exit closing it.
+
+    Raises
+    ------
+    ExperimentError
+        No answer within ``timeout_s``, or an answer that is not Dask's.
+    """
+    import asyncio
+
+    import distributed.comm
+    import distributed.security
+
+    dist: Any = distributed  # (its API is untyped)
+    args = dist.security.Security().get_connection_args("client")
+
+    async def probe() -> None:
+        comm = await asyncio.wait_for(dist.comm.connect(addr, timeout=timeout_s, **args),
+                                      timeout_s)
+        await comm.close()
+
+    try:
+        asyncio.run(probe())
+    except (OSError, TimeoutError) as exc:
+        why = str(exc) or "the port accepts connections but does not answer as a scheduler"
+        raise ExperimentError(
+            f"cannot reach the Dask scheduler at {addr} within {timeout_s:g} s: {why}"
+        ) from None
+    except Exception as exc:  # its bytes decoded as Dask's: anything can come out
+        raise ExperimentError(
+            f"cannot reach the Dask scheduler at {addr}: what answers there is not a Dask "
+            f"scheduler ({type(exc).__name__})"
+        ) from None
 
 
 def _cost(task: Task) -> float:
@@ -181,6 +221,7 @@ class DaskRunner(Runner):
         except ImportError as exc:  # pragma: no cover - a dependency of the package
             raise ExperimentError("--dask needs the 'distributed' package") from exc
         self._dist: Any = distributed  # (its API is untyped)
+        _handshake(addr, timeout_s)
         try:
             self._client: Any = self._dist.Client(addr, timeout=timeout_s, set_as_default=False)
         except (OSError, TimeoutError) as exc:
@@ -190,6 +231,7 @@ class DaskRunner(Runner):
         info = self._client.scheduler_info()
         self.workers = sum(int(w.get("nthreads", 1)) for w in info.get("workers", {}).values())
         self.name = f"the Dask scheduler at {addr} ({len(info.get('workers', {}))} workers)"
+        self._addr = addr
         if self.workers < 1:
             self.close()
             raise ExperimentError(f"the Dask scheduler at {addr} has no workers")
@@ -212,17 +254,31 @@ class DaskRunner(Runner):
         submit = self._client.submit
         futures = self._dist.as_completed([submit(execute, t, pure=False) for t in todo],
                                           loop=self._client.loop)
-        for fut in futures:
+        for finished, fut in enumerate(futures):
             try:
                 outcome = fut.result()
             except Exception as exc:
+                if getattr(exc, "reason", None) == "scheduler-connection-lost":
+                    raise ExperimentError(
+                        f"lost the Dask scheduler at {self._addr} after {finished} of the "
+                        "runs (it stopped, or the network to it failed)"
+                    ) from None
                 raise ExperimentError(f"a run failed on a Dask worker: {exc!r}") from exc
             for t in _more(follow_up, outcome, bar):
                 futures.add(self._client.submit(execute, t, pure=False))
             yield outcome
 
     def close(self) -> None:
-        self._client.close()
+        # with the scheduler gone the client is still reconnecting; closing it cancels that,
+        # which distributed logs as an error with its traceback (the loss is reported already)
+        log = logging.getLogger("distributed.client")
+        level = log.level
+        if self._client.status == "connecting":
+            log.setLevel(logging.CRITICAL)
+        try:
+            self._client.close()
+        finally:
+            log.setLevel(level)
 
 
 def make_runner(workers: int | None = None, dask: str | None = None) -> Runner:

@@ -6,6 +6,15 @@ The Dask tests start a ``distributed.LocalCluster`` bound to loopback (marker
 
 from __future__ import annotations
 
+import errno
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -20,7 +29,7 @@ from replay.experiment.runner import (
     make_runner,
     parse_dask_address,
 )
-from replay.experiment.tasks import Task
+from replay.experiment.tasks import Outcome, Task
 
 TASKS = [
     Task("terrain", "flat", 101, 12),
@@ -60,6 +69,29 @@ def test_a_dask_local_cluster_gives_the_runs_of_this_process_bit_for_bit(
             assert digests(runner.run(TASKS, progress=False)) == in_process
 
 
+@pytest.mark.experiment
+def test_a_dask_scheduler_lost_halfway_is_reported_as_lost_without_a_traceback(
+    capfd: pytest.CaptureFixture[str],
+) -> None:
+    from distributed import LocalCluster
+
+    cluster = LocalCluster(n_workers=1, threads_per_worker=1, processes=True,
+                           host="127.0.0.1", dashboard_address=None)
+
+    def stop_the_scheduler(_: Outcome) -> list[Task]:
+        cluster.close()
+        return []
+
+    try:
+        with (pytest.raises(ExperimentError, match=r"lost the Dask scheduler at tcp://127\.0"
+                                                   r"\.0\.1:\d+ after \d of the runs"),
+              DaskRunner(cluster.scheduler_address, timeout_s=1.0) as runner):
+            runner.run(TASKS, stop_the_scheduler, progress=False)
+    finally:
+        cluster.close()
+    assert "Traceback" not in capfd.readouterr().err
+
+
 def test_follow_ups_run_as_their_runs_finish_and_a_search_halves_its_bracket() -> None:
     plan = Plan(seeds=(101,), limit_cycles=12, bisection_steps=2)
     search = LimitSearch(plan)
@@ -91,6 +123,50 @@ def test_an_unreachable_dask_scheduler_is_reported_not_waited_for() -> None:
         DaskRunner("tcp://127.0.0.1:9", timeout_s=1.0)
 
 
+@pytest.fixture
+def not_a_scheduler(request: pytest.FixtureRequest) -> Iterator[str]:
+    """A loopback port that accepts connections and then says ``request.param`` (bytes;
+    ``b""``: nothing at all), as a firewall or another service on the port would."""
+    server = socket.create_server(("127.0.0.1", 0))
+    held: list[socket.socket] = []
+
+    def serve() -> None:
+        while True:
+            try:
+                conn, _ = server.accept()
+            except OSError:
+                return
+            held.append(conn)
+            if request.param:
+                conn.sendall(request.param)
+
+    threading.Thread(target=serve, daemon=True).start()
+    yield f"tcp://127.0.0.1:{server.getsockname()[1]}"
+    server.close()
+    for conn in held:
+        conn.close()
+
+
+@pytest.mark.parametrize("not_a_scheduler", [b""], indirect=True)
+def test_a_port_that_accepts_but_never_answers_is_reported_not_waited_for(
+    not_a_scheduler: str,
+) -> None:
+    with pytest.raises(ExperimentError, match="does not answer as a scheduler"):
+        DaskRunner(not_a_scheduler, timeout_s=1.0)
+
+
+@pytest.mark.parametrize("not_a_scheduler", [b"SSH-2.0-OpenSSH_9.6\r\n" * 4], indirect=True)
+def test_a_port_that_answers_in_another_protocol_fails_in_one_line(
+    not_a_scheduler: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    code = fourphase(["experiment", "thesis", "--quick", "--no-progress",
+                      "--out", str(tmp_path / "r"), "--dask", not_a_scheduler])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert "is not a Dask scheduler" in err and "Traceback" not in err
+    assert len(err.strip().splitlines()) == 1
+
+
 def test_workers_and_dask_together_are_refused() -> None:
     with pytest.raises(ExperimentError, match="not both"):
         make_runner(2, "tcp://127.0.0.1:8786")
@@ -118,6 +194,15 @@ def test_bad_experiment_options_fail_in_one_line_without_a_traceback(
     assert len(err.strip().splitlines()) == 1
 
 
+def test_a_malformed_dask_address_creates_no_report_folder(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    code = fourphase(["experiment", "thesis", "--quick", "--dask", "tcp://nowhere",
+                      "--out", str(tmp_path / "r")])
+    assert code == 2 and "expected a scheduler address" in capsys.readouterr().err
+    assert not (tmp_path / "r").exists()
+
+
 def test_an_unwritable_report_folder_is_refused(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
@@ -126,3 +211,58 @@ def test_an_unwritable_report_folder_is_refused(
     code = fourphase(["experiment", "thesis", "--quick", "--out", str(blocker / "r")])
     err = capsys.readouterr().err
     assert code == 2 and "cannot write the report to --out" in err and "Traceback" not in err
+
+
+def test_an_empty_report_folder_is_refused_not_taken_as_the_current_one(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(SystemExit) as exit_:
+        fourphase(["experiment", "thesis", "--quick", "--workers", "1", "--out", ""])
+    assert exit_.value.code == 2
+    assert "argument --out: expected a folder, got an empty name" in capsys.readouterr().err
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_disk_that_fills_while_the_runs_run_fails_in_one_line(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    def disk_full(*_: object) -> None:
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr("replay.experiment.cli.run_thesis", lambda *_, **__: None)
+    monkeypatch.setattr("replay.experiment.cli.build", disk_full)
+    code = fourphase(["experiment", "thesis", "--quick", "--workers", "1",
+                      "--out", str(tmp_path / "r")])
+    err = capsys.readouterr().err
+    assert code == 2 and "Traceback" not in err
+    assert err.strip() == (f"fourphase experiment thesis: cannot write the report to --out "
+                           f"{tmp_path / 'r'}: No space left on device")
+
+
+def children(pid: int) -> set[int]:
+    return {int(c) for c in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()}
+
+
+def test_sigterm_stops_the_experiment_with_its_pool_not_leaving_the_workers_behind(
+    tmp_path: Path,
+) -> None:
+    proc = subprocess.Popen([sys.executable, "-m", "gateway.cli", "experiment", "thesis",
+                             "--quick", "--workers", "2", "--no-progress",
+                             "--out", str(tmp_path / "r")],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 30
+    while len(workers := children(proc.pid)) < 2 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert len(workers) >= 2, "the pool never started"
+    proc.send_signal(signal.SIGTERM)
+    try:
+        _, err = proc.communicate(timeout=30)  # (left-behind workers hold its pipes open)
+        time.sleep(0.5)
+    finally:
+        left = {w for w in workers if Path(f"/proc/{w}").exists()}
+        for w in left:  # (so that a failure does not leave them either)
+            os.kill(w, signal.SIGKILL)
+    assert not left
+    assert proc.returncode == 128 + signal.SIGTERM
+    assert err.strip() == "fourphase experiment thesis: stopped by SIGTERM"
