@@ -144,9 +144,10 @@ class SerialLink:
             frames, self._pending = self._pending, []
             return frames
         port = self.port
-        if timeout is not None:
-            port.timeout = timeout
         try:
+            # (setting it reconfigures the port, which fails like a read on a vanished one)
+            if timeout is not None and port.timeout != timeout:
+                port.timeout = timeout
             first = port.read(1)
             rest = port.read(port.in_waiting) if first and port.in_waiting else b""
         except (serial.SerialException, OSError, ValueError, TypeError) as exc:

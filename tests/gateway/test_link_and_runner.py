@@ -238,3 +238,21 @@ def serial_loop():  # type: ignore[no-untyped-def]
     import serial
 
     return serial.serial_for_url("loop://", timeout=0.05)
+
+
+def test_a_port_that_vanished_is_a_closed_link_even_when_the_read_timeout_changes() -> None:
+    # pyserial reconfigures the port to change its timeout; on a pty whose other end
+    # went away that fails with EIO, which must end as a lost link (reconnect), not as an
+    # internal error that e-stops the robot
+    import os
+    import pty
+
+    master, slave = pty.openpty()
+    link = SerialLink.open(os.ttyname(slave))
+    try:
+        os.close(master)
+        os.close(slave)
+        with pytest.raises(LinkClosedError):
+            link.receive(timeout=0.123)
+    finally:
+        link.close()
