@@ -1,13 +1,14 @@
 """``fourphase experiment thesis``: thesis chapter 6 over many seeds, beside the thesis.
 
 ``fourphase experiment thesis [--seeds N] [--out DIR] [--workers K | --dask ADDRESS]
-[--quick] [--no-progress]``
+[--quick] [--fresh] [--no-progress]``
 
 Runs :class:`~replay.experiment.plan.Plan` (``--quick``: the short version, in under a
 minute, for CI) on a local process pool (``--workers``, default: every core) or on the
 Dask scheduler at ``ADDRESS``, and writes ``DIR/report.md`` (figures in ``DIR/figures/``)
-and the self-contained ``DIR/report.html``.  Every bad option is reported in one line,
-without a traceback, with exit code 2.
+and the self-contained ``DIR/report.html``.  Each run is kept in ``DIR/runs/`` the moment it
+finishes (:mod:`replay.experiment.store`): after a stop, the same command goes on from
+them.  Every bad option is reported in one line, without a traceback, with exit code 2.
 """
 
 from __future__ import annotations
@@ -33,6 +34,7 @@ from replay.experiment.plan import (
 )
 from replay.experiment.report import Report, build, write
 from replay.experiment.runner import Runner, make_runner, parse_dask_address
+from replay.experiment.store import RunStore
 
 __all__ = ["main", "register", "run_thesis"]
 
@@ -72,16 +74,21 @@ def register(subparsers: Any) -> None:
                         "the development seeds 1-10 the constants were tuned on")
     t.add_argument("--quick", action="store_true",
                    help="short runs and few seeds (under a minute; the CI's run)")
+    t.add_argument("--fresh", action="store_true",
+                   help="run everything again: discard the finished runs kept in DIR/runs")
     t.add_argument("--no-progress", action="store_true", help="no progress bar")
     t.set_defaults(func=main)
     p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
 
 
-def run_thesis(plan: Plan, runner: Runner, *, progress: bool | None = None) -> Results:
-    """Every run of ``plan`` on ``runner``, grouped (the limit searches included)."""
+def run_thesis(plan: Plan, runner: Runner, *, progress: bool | None = None,
+               store: RunStore | None = None) -> Results:
+    """Every run of ``plan`` on ``runner``, grouped (the limit searches included); the runs
+    ``store`` holds are not run again, and every run is kept in it as it finishes."""
     search = LimitSearch(plan)
     t0 = time.monotonic()
-    outcomes = runner.run(plan.tasks(), search, progress=progress, desc="chapter 6")
+    outcomes = runner.run(plan.tasks(), search, progress=progress, desc="chapter 6",
+                          store=store)
     results = collect(plan, outcomes, search)
     results.wall_s = time.monotonic() - t0
     results.where = runner.name
@@ -116,16 +123,34 @@ def thesis(args: argparse.Namespace) -> Report:
     out = _out_folder(args.out)
     plan = Plan.short(n) if args.quick else Plan.thesis(n)
     plan = dataclasses.replace(plan, seeds=pool[:n])
-    with make_runner(args.workers, args.dask) as runner:
-        results = run_thesis(plan, runner, progress=False if args.no_progress else None)
+    try:
+        store = RunStore(out / "runs", fresh=args.fresh)
+    except OSError as exc:
+        raise _unwritable(out, exc) from None
+    if store.stored:
+        print(f"{store.stored} finished runs kept in {store.folder}: those of this code are "
+              "not run again (--fresh runs everything)", flush=True)
+    try:
+        with make_runner(args.workers, args.dask) as runner:
+            results = run_thesis(plan, runner, progress=False if args.no_progress else None,
+                                 store=store)
+    except BaseException:
+        if store.kept or store.reused:
+            print(f"fourphase experiment thesis: {store.kept + store.reused} finished runs are "
+                  f"kept in {store.folder}; the same command goes on from them",
+                  file=sys.stderr)
+        raise
     try:  # (the folder was writable at the start; the disk may have filled since)
         report = build(results, out)
         md, page = write(report, out)
     except OSError as exc:
         raise _unwritable(out, exc) from None
     words = [v.word for v in report.verdicts]
+    reused = f", {store.reused} of them kept from before" if store.reused else ""
     print(f"chapter 6 on {len(plan.seeds)} seeds: {len(results.all_outcomes())} runs on "
-          f"{results.where} in {results.wall_s:.1f} s")
+          f"{results.where} in {results.wall_s:.1f} s{reused}")
+    if store.unusable:
+        print(f"({store.unusable} kept runs were of other code or unreadable: run again)")
     print(f"observations: {words.count('holds')} hold, {words.count('mixed')} mixed, "
           f"{words.count('differs')} differ (of {len(words)}); digest {report.digest[:16]}")
     print(f"report: {md} and {page}")

@@ -25,6 +25,7 @@ from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wai
 from typing import Any
 
 from replay.exceptions import ExperimentError
+from replay.experiment.store import RunStore
 from replay.experiment.tasks import Outcome, Task, execute
 
 __all__ = [
@@ -126,16 +127,24 @@ class Runner(ABC):
         *,
         progress: bool | None = None,
         desc: str = "runs",
+        store: RunStore | None = None,
     ) -> list[Outcome]:
         """Every outcome, in the order the runs finished (sort them to report them).
 
         ``progress`` True / False shows / hides the bar; None shows it on a terminal.
+        With a ``store``, a task it holds is not run again (its follow-ups are asked for
+        as if it had just finished) and every run is kept in it the moment it finishes.
         """
         todo = sorted(tasks, key=_cost, reverse=True)
         done: list[Outcome] = []
         bar = _progress(len(todo), progress, desc)
         try:
+            if store is not None:
+                todo = _reuse(todo, store, follow_up, bar, done)
+                follow_up = _reusing(follow_up, store, bar, done)
             for outcome in self._stream(todo, follow_up, bar):
+                if store is not None:
+                    store.put(outcome)
                 done.append(outcome)
         finally:
             bar.close()
@@ -156,6 +165,35 @@ class Runner(ABC):
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def _reuse(todo: list[Task], store: RunStore, follow_up: FollowUp | None, bar: Any,
+           done: list[Outcome]) -> list[Task]:
+    """The tasks of ``todo`` (and their follow-ups) ``store`` does not hold; the outcomes it
+    holds go to ``done``.  A search's next probe depends only on its own earlier probes,
+    so asking for follow-ups in this order gives the probes an uninterrupted run gives."""
+    queue, left = list(todo), []
+    while queue:
+        task = queue.pop(0)
+        outcome = store.get(task)
+        if outcome is None:
+            left.append(task)
+            continue
+        done.append(outcome)
+        queue.extend(_more(follow_up, outcome, bar))
+    return sorted(left, key=_cost, reverse=True)
+
+
+def _reusing(follow_up: FollowUp | None, store: RunStore, bar: Any,
+             done: list[Outcome]) -> FollowUp:
+    """``follow_up``, with the follow-ups ``store`` holds taken from it (not run again)."""
+    def follow(outcome: Outcome) -> Sequence[Task]:
+        asked = list(follow_up(outcome)) if follow_up is not None else []
+        bar.total += len(asked)
+        left = _reuse(asked, store, follow_up, bar, done)
+        bar.total -= len(left)  # (the caller counts the ones left to run)
+        return left
+    return follow
 
 
 def _more(follow_up: FollowUp | None, outcome: Outcome, bar: Any) -> list[Task]:

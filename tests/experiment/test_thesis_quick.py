@@ -8,6 +8,7 @@ short runs, so its figures are not the thesis's (the 20-seed run is
 from __future__ import annotations
 
 import re
+import shutil
 import time
 from pathlib import Path
 
@@ -97,3 +98,26 @@ def test_the_same_quick_run_gives_the_same_report_digest(
     for name in FIGURES:  # the figures depend on the outcomes alone
         assert (report[0] / "figures" / name).read_bytes() == (again / "figures" /
                                                                name).read_bytes(), name
+
+
+def test_a_stopped_experiment_goes_on_from_its_kept_runs_to_the_same_report(
+    report: tuple[Path, float], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    kept = sorted((report[0] / "runs").glob("*.json"))
+    assert len(kept) >= 40  # every run was kept as it finished
+    again = tmp_path / "again"
+    (again / "runs").mkdir(parents=True)
+    for p in kept[3:]:  # as if stopped three runs before the end
+        shutil.copy(p, again / "runs" / p.name)
+    capsys.readouterr()
+    assert fourphase(["experiment", "thesis", "--quick", "--no-progress", "--workers", "1",
+                      "--out", str(again)]) == 0
+    out = capsys.readouterr().out
+    assert f"{len(kept) - 3} of them kept from before" in out, out
+    first, second = (report[0] / "report.md").read_text(), (again / "report.md").read_text()
+    assert re.findall(r"Digest of all runs: `[0-9a-f]+`", first) == re.findall(
+        r"Digest of all runs: `[0-9a-f]+`", second)
+    for name in FIGURES:
+        assert (report[0] / "figures" / name).read_bytes() == (again / "figures" /
+                                                               name).read_bytes(), name
+    assert len(list((again / "runs").glob("*.json"))) == len(kept)
