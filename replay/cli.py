@@ -118,6 +118,15 @@ def _main(args: argparse.Namespace, session: Session) -> int:
     return code
 
 
+#: what each compared channel holds, as the verdict names it
+_OUTPUT_NAMES = (("/timing", "decisions"), ("/cmd", "commands"),
+                 ("/observation", "observations"))
+
+
+def _and(words: list[str]) -> str:
+    return words[0] if len(words) == 1 else ", ".join(words[:-1]) + " and " + words[-1]
+
+
 def _report(rep: ReplayReport, n_state: int, n_cmd: int) -> int:
     for note in rep.notes:
         print(f"  note: {note}")
@@ -145,9 +154,13 @@ def _report(rep: ReplayReport, n_state: int, n_cmd: int) -> int:
             _err("nothing to re-run: no answered sample in the session")
             return EXIT_BAD_FILE
         checked = wire is not None and wire.states_checked > 0
-        print("  verdict: bit-exact (" + ("inputs as on the wire; " if checked else
-                                        "inputs not checked against the wire; ")
-              + "decisions, commands and observations reproduced)")
+        inputs = "inputs as on the wire" if checked else "inputs not checked against the wire"
+        what = [name for channel, name in _OUTPUT_NAMES if rep.compared.get(channel)]
+        if not what:
+            print(f"  verdict: re-ran, nothing to compare ({inputs}; no /cmd, /observation "
+                  "or /timing recorded)")
+            return EXIT_OK
+        print(f"  verdict: bit-exact ({inputs}; {_and(what)} reproduced)")
         return EXIT_OK
     print(f"  FIRST DIVERGENCE: {first.line()}")
     for kind in KINDS:

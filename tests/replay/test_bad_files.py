@@ -209,3 +209,15 @@ def test_a_damaged_chunk_in_the_middle_is_read_up_to_the_damage_not_a_traceback(
     assert session.truncated and f"near byte {middle.chunk_start_offset}" in session.problem
     code, text = replay(bad, capsys)
     assert code == 0 and "recovered" in text
+
+
+def test_the_verdict_names_only_the_outputs_it_compared(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    code, text = replay(RUN, capsys)
+    assert code == 0 and "decisions, commands and observations reproduced" in text, text
+    bad = rewrite(RUN, tmp_path / "nocmd.mcap",
+                  lambda topic, i, data: None if topic == "/cmd" else data)
+    code, text = replay(bad, capsys)
+    assert code == 0, text
+    assert "verdict: bit-exact" in text and "decisions and observations reproduced" in text
+    assert "commands" not in text.split("verdict:")[1]
