@@ -237,17 +237,22 @@ class JsonEncoder:
         self._valves[id(valves)] = (valves, text)
         return text
 
-    def state(self, st: State, answered: bool, segment: int) -> bytes:
+    def state(self, st: State, answered: bool, segment: int | None) -> bytes:
+        """``state_to_json(st, answered, segment)``, encoded (no ``segment`` if None)."""
         adc = ",".join(map(str, st.adc))
+        seg = "" if segment is None else f',"segment":{segment}'
         return (f'{{"t_us":{st.t_us},"sample_seq":{st.sample_seq},"adc":[{adc}],'
                 f'"di":{st.di},"cmd_seq":{st.cmd_seq},"cmd_t_us":{st.cmd_t_us},'
                 f'"applied":{self.valves(st.applied)},"state":"{_STATE_NAMES[st.state]}",'
-                f'"flags":{int(st.flags)},"answered":{"true" if answered else "false"},'
-                f'"segment":{segment}}}').encode()
+                f'"flags":{int(st.flags)},"answered":{"true" if answered else "false"}'
+                f'{seg}}}').encode()
 
-    def cmd(self, seq: int, answers: int, valves: tuple[Valve, ...], segment: int) -> bytes:
-        return (f'{{"seq":{seq},"answers":{answers},"valves":{self.valves(valves)},'
-                f'"segment":{segment}}}').encode()
+    def cmd(self, seq: int, answers: int, valves: tuple[Valve, ...],
+            segment: int | None) -> bytes:
+        """``cmd_to_json``, encoded (no ``segment`` if None)."""
+        seg = "" if segment is None else f',"segment":{segment}'
+        return (f'{{"seq":{seq},"answers":{answers},"valves":{self.valves(valves)}'
+                f'{seg}}}').encode()
 
     def timing(self, sample_seq: int, ctrl_seq: int | None, segment: int, rx_us: int,
                tx_us: int, step_us: int, skipped: int, degraded: bool, stand: bool,

@@ -24,11 +24,11 @@ import sys
 import time
 from typing import Any
 
-from firmware_proto.messages import Cmd, DeviceState, State, StateFlags
+from firmware_proto.messages import DeviceState, State, StateFlags
 from gateway.controller import StepResult
 from gateway.exceptions import GatewayError
 from gateway.robot import load_robot
-from gateway.schemas import cmd_to_json, state_to_json
+from gateway.schemas import JsonEncoder
 from gateway.signals import StopSignals
 from hil.closed_loop import SimState, run
 from hil.exceptions import HilError
@@ -106,19 +106,27 @@ class _Pacer:
 
 
 class _Logger:
-    """Writes each tick to a session recorder (MCAP), in robot time."""
+    """Writes each tick to a session recorder (MCAP), in robot time.
+
+    The records are encoded by the runner's :class:`~gateway.schemas.JsonEncoder` (the same
+    bytes as ``json.dumps`` of ``state_to_json``, ``cmd_to_json`` and the observation's
+    ``to_dict``, without a segment: a simulated session has one link), which reuses the
+    repeated parts instead of building and dumping a dict per record.
+    """
 
     def __init__(self, recorder: Any) -> None:
         self.rec = recorder
+        self.enc = JsonEncoder()
 
     def __call__(self, state: SimState, res: StepResult, model: RobotModel) -> None:
         ns = state.t_us * 1000
-        st = State(state.t_us, state.sample_seq, state.adc, state.di, state.sample_seq,
-                   state.t_us, res.command, DeviceState.ARMED, StateFlags.CMD_APPLIED)
-        self.rec.write("/state", ns, state_to_json(st), ns)
-        self.rec.write("/cmd", ns, cmd_to_json(Cmd(state.sample_seq, res.command),
-                                               state.sample_seq), ns)
-        self.rec.write("/observation", ns, res.observation.to_dict(), ns)
+        seq, cmd = state.sample_seq, res.command
+        st = State(state.t_us, seq, state.adc, state.di, seq, state.t_us, cmd,
+                   DeviceState.ARMED, StateFlags.CMD_APPLIED)
+        enc, write = self.enc, self.rec.write
+        write("/state", ns, enc.state(st, True, None), ns)
+        write("/cmd", ns, enc.cmd(seq, seq, cmd, None), ns)
+        write("/observation", ns, enc.observation(res.observation), ns)
 
 
 def main(args: argparse.Namespace) -> int:

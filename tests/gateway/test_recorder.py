@@ -86,6 +86,26 @@ def test_the_fast_encoder_writes_the_same_json_as_the_dict_forms() -> None:
         assert json.loads(enc.observation(obs)) == json.loads(json.dumps(obs.to_dict()))
 
 
+def test_without_a_segment_the_fast_encoder_writes_the_dict_forms_byte_for_byte() -> None:
+    # what `fourphase sim --log` writes: the bytes the recorder would write for the dicts
+    from firmware_proto.messages import LOCKED, Cmd, DeviceState, State, StateFlags
+    from gateway.controller import Controller
+    from gateway.robot import load_robot
+
+    def dumps(d: object) -> bytes:
+        return json.dumps(d, separators=(",", ":")).encode()
+
+    enc = JsonEncoder()
+    ctrl = Controller(load_robot(), learn=True, seed=1)
+    for k in range(300):
+        st = State(k * 5000, k, tuple((512 + 37 * k + i) % 1024 for i in range(16)),
+                   k % 4096, k, k * 5000, LOCKED, DeviceState.ARMED, StateFlags.CMD_APPLIED)
+        res = ctrl.step(st)
+        assert enc.state(st, True, None) == dumps(state_to_json(st))
+        assert enc.cmd(k, k, res.command, None) == dumps(cmd_to_json(Cmd(k, res.command), k))
+        assert enc.observation(res.observation) == dumps(res.observation.to_dict())
+
+
 @pytest.mark.parametrize("name", sorted(SCHEMAS))
 def test_every_schema_is_a_valid_json_schema(name: str) -> None:
     jsonschema.Draft202012Validator.check_schema(SCHEMAS[name])
