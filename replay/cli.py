@@ -1,8 +1,10 @@
 """``fourphase replay FILE``: check a session's inputs against the wire, re-run it, compare, plot.
 
 Exit codes: 0 a faithful replay (every input equal to the wire's bytes, every decision,
-command and observation reproduced bit for bit); 2 the file cannot be used (or only part
-of it: the message says what is wrong and how much was usable); 3 an input differs from
+command and observation reproduced bit for bit; of a truncated or damaged session, as far
+as it was re-run: up to the cut or the first gap, which the verdict names); 2 the file
+cannot be used (or a message stops the replay part way: it says what is wrong and how
+much was usable); 3 an input differs from
 the wire; 4 a decision of the runner differs; 5 a command; 6 an observation (the earliest
 divergence decides); 7 ``--strict`` and the session was recorded by another code version
 or robot description; 8 a session written by ``fourphase check`` whose property still fails.
@@ -72,6 +74,8 @@ def _main(args: argparse.Namespace, session: Session) -> int:
     print(f"{session.path}: {session.describe()}")
     if session.truncated:
         print(f"  warning: truncated session: {session.problem}")
+    elif session.damaged:
+        print(f"  warning: damaged session: {session.problem}")
     config = config_from_session(session)
     prov = provenance(session, config)
     for line in prov:
@@ -160,7 +164,8 @@ def _report(rep: ReplayReport, n_state: int, n_cmd: int) -> int:
             print(f"  verdict: re-ran, nothing to compare ({inputs}; no /cmd, /observation "
                   "or /timing recorded)")
             return EXIT_OK
-        print(f"  verdict: bit-exact ({inputs}; {_and(what)} reproduced)")
+        upto = f" {rep.partial}" if rep.partial else ""
+        print(f"  verdict: bit-exact{upto} ({inputs}; {_and(what)} reproduced)")
         return EXIT_OK
     print(f"  FIRST DIVERGENCE: {first.line()}")
     for kind in KINDS:

@@ -60,6 +60,8 @@ class ReplayReport:
     notes: list[str] = field(default_factory=list)
     compared: dict[str, bool] = field(default_factory=dict)  #: channel -> was compared
     unusable: SessionContentError | None = None  #: a message that stopped the replay
+    #: how far a truncated or damaged session was re-run ("up to the gap at log time …")
+    partial: str = ""
     run: TraceRun | None = None
 
     @property
@@ -157,8 +159,13 @@ def rerun(session: Session, *, strict: bool = False, system: System = REAL,
 
     With ``strict`` the first divergence raises :class:`ReplayMismatchError`.  A message
     that cannot be used stops the re-run where it is (:attr:`ReplayReport.unusable`).
+    A damaged session is re-run up to its first gap, as a truncated one (the controller's
+    state after missing inputs is unknown); a note says what was left out.
     """
     rep = ReplayReport()
+    if session.gaps and (trace is None or recorded is None):
+        rep.notes.append(_gap_note(session))
+        session = session.before_gap()
     try:
         if trace is None or recorded is None:
             trace, recorded = trace_from_session(session, config)
@@ -171,8 +178,11 @@ def rerun(session: Session, *, strict: bool = False, system: System = REAL,
         last = max(i for i, it in enumerate(trace.items) if isinstance(it, Batch))
         trace = Trace(trace.items[:last], trace.config)
         recorded = recorded[:-1]
-        rep.notes.append("the last batch before the truncation is not re-run (it may be "
+        rep.notes.append(f"the last batch before {session.cut_by} is not re-run (it may be "
                          "incomplete)")
+    if session.truncated:
+        last_ns = max((v[-1][0] for v in session.raw.values() if v), default=0)
+        rep.partial = f"up to {session.cut_by} (log time {last_ns / 1e9:.3f} s)"
     out = _Outputs(session, rep)
     rep.recorded_steps = len(out.cmd)
     enc = JsonEncoder()
@@ -268,6 +278,19 @@ def rerun(session: Session, *, strict: bool = False, system: System = REAL,
     if strict and rep.first is not None:
         raise ReplayMismatchError(rep.first.line())
     return rep
+
+
+def _gap_note(session: Session) -> str:
+    """What the re-run of a damaged session leaves out."""
+    gap = session.gaps[0]
+    after = session.count("/state") - gap.before.get("/state", 0)
+    where = "; ".join(g.describe() for g in session.gaps)
+    rest = (f"the {after} /state messages read after it are neither checked nor re-run "
+            "(the controller's state after missing inputs is unknown)" if after else
+            "nothing after it could be read")
+    return (f"the session has {len(session.gaps)} gap{'s' if len(session.gaps) > 1 else ''}, "
+            f"{where}: its inputs are checked and its re-run compared up to the first; "
+            f"{rest}")
 
 
 def _after(session: Session, trace: Trace, run: TraceRun, rep: ReplayReport, k: int) -> None:

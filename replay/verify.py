@@ -64,7 +64,9 @@ def _loads(data: bytes) -> Any:
 
 
 def verify_wire(session: Session, *, stop_at_first: bool = True) -> WireReport:
-    """Compare ``/state`` with ``/link/rx`` and ``/cmd`` with ``/link/tx``."""
+    """Compare ``/state`` with ``/link/rx`` and ``/cmd`` with ``/link/tx`` (of a damaged
+    session: up to its first gap, see :meth:`~replay.reader.Session.before_gap`)."""
+    session = session.before_gap()
     rep = WireReport()
     ids, starts = _sessions(session)
     tx = decode_tx(session.raw.get("/link/tx", [])) if ids else None
@@ -111,7 +113,7 @@ def _check_states(session: Session, ids: list[int], starts: list[int], rep: Wire
         d = None
         if wi >= len(wire) and session.truncated:
             rep.notes.append(f"{len(records) - i} /state messages after the last STATE on "
-                             "/link/rx: cut off by the truncation")
+                             f"/link/rx: cut off by {session.cut_by}")
             return
         if wi >= len(wire):
             rep.divergences.append(Divergence(
@@ -149,7 +151,7 @@ def _check_states(session: Session, ids: list[int], starts: list[int], rep: Wire
         wi += 1
     if wi < len(wire) and session.truncated:
         rep.notes.append(f"{len(wire) - wi} STATEs on /link/rx after the last /state: cut off "
-                         "by the truncation")
+                         f"by {session.cut_by}")
     elif wi < len(wire):
         w2 = wire[wi]
         rep.divergences.append(Divergence(
@@ -197,7 +199,7 @@ def _check_cmds(session: Session, own: set[int], rep: WireReport, stop_at_first:
     for i, (log_ns, data) in enumerate(records):
         if i >= len(wire) and session.truncated:
             rep.notes.append(f"{len(records) - i} /cmd messages after the last CMD on "
-                             "/link/tx: cut off by the truncation")
+                             f"/link/tx: cut off by {session.cut_by}")
             return
         if i >= len(wire):
             rep.divergences.append(Divergence(
@@ -221,7 +223,7 @@ def _check_cmds(session: Session, own: set[int], rep: WireReport, stop_at_first:
         rep.cmds_checked += 1
     if len(wire) > len(records) and session.truncated:
         rep.notes.append(f"{len(wire) - len(records)} CMDs on /link/tx after the last /cmd: "
-                         "cut off by the truncation")
+                         f"cut off by {session.cut_by}")
     elif wire and not records:  # the channel is missing, as in the re-run's "not recorded"
         rep.notes.append(f"no /cmd recorded: the {len(wire)} CMDs on /link/tx are not "
                          "compared")

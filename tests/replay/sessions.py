@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from mcap.reader import make_reader
+from mcap.records import ChunkIndex
 from mcap.writer import CompressionType, Writer
 
 DATA = Path(__file__).resolve().parents[1] / "data"
@@ -57,6 +58,28 @@ def rewrite(src: Path, dst: Path, transform: Transform | None = None,
             w.add_attachment(att.create_time, att.log_time, att.name, att.media_type, att.data)
         w.finish()
     return dst
+
+
+def chunks(path: Path) -> list[ChunkIndex]:
+    """The file's chunk indexes, in file order."""
+    with open(path, "rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None
+    return sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset)
+
+
+def damage(src: Path, dst: Path, which: list[int], summary: bool = False) -> list[ChunkIndex]:
+    """Copy ``src`` to ``dst`` with 16 bytes flipped inside the compressed data of the chunks
+    ``which`` (indexes in file order) and, with ``summary``, inside the summary section."""
+    data = bytearray(src.read_bytes())
+    hit = [chunks(src)[i] for i in which]
+    spots = [c.chunk_start_offset + c.chunk_length // 2 for c in hit]
+    if summary:  # the footer's summary_start: 8 bytes magic, 4 crc, 8 + 8 offsets before
+        spots.append(int.from_bytes(data[-28:-20], "little") + 5)
+    for at in spots:
+        data[at:at + 16] = bytes(b ^ 0xA5 for b in data[at:at + 16])
+    dst.write_bytes(bytes(data))
+    return hit
 
 
 def edit_json(topic: str, index: int, change: Callable[[dict[str, Any]], None]) -> Transform:

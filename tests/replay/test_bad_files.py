@@ -12,7 +12,7 @@ from gateway.recorder import SessionRecorder
 from replay.exceptions import SessionContentError, SessionFileError
 from replay.reader import MCAP_MAGIC, load_session
 
-from .sessions import RUN, edit_json, rewrite
+from .sessions import RUN, chunks, damage, edit_json, rewrite
 
 
 def replay(path: Path, capsys: pytest.CaptureFixture[str], *extra: str) -> tuple[int, str]:
@@ -191,24 +191,71 @@ def test_a_run_session_without_cmd_compares_the_rest_and_is_not_an_input_diverge
     assert "(not recorded: /cmd)" in text
 
 
-def test_a_damaged_chunk_in_the_middle_is_read_up_to_the_damage_not_a_traceback(
-        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_a_damaged_chunk_in_the_middle_is_skipped_and_the_chunks_after_it_are_read(
+        tmp_path: Path) -> None:
     from mcap.reader import make_reader
 
-    with open(RUN, "rb") as f:
-        summary = make_reader(f).get_summary()
-    assert summary is not None
-    chunks = sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset)
-    middle = chunks[len(chunks) // 2]
-    data = bytearray(RUN.read_bytes())
-    at = middle.chunk_start_offset + middle.chunk_length // 2  # inside its compressed bytes
-    data[at:at + 16] = bytes(b ^ 0xA5 for b in data[at:at + 16])
     bad = tmp_path / "damaged.mcap"
-    bad.write_bytes(bytes(data))
+    (middle,) = damage(RUN, bad, [len(chunks(RUN)) // 2])
     session = load_session(bad)
-    assert session.truncated and f"near byte {middle.chunk_start_offset}" in session.problem
+    assert session.damaged and not session.truncated
+    (gap,) = session.gaps
+    assert (gap.byte_start, gap.byte_end) == (middle.chunk_start_offset,
+                                              middle.chunk_start_offset + middle.chunk_length)
+    assert (gap.log_start_ns, gap.log_end_ns) == (middle.message_start_time,
+                                                  middle.message_end_time)
+    official: dict[str, list[tuple[int, bytes]]] = {}
+    with open(RUN, "rb") as f:
+        for _, channel, m in make_reader(f).iter_messages(log_time_order=False):
+            official.setdefault(channel.topic, []).append((m.log_time, bytes(m.data)))
+    total = sum(len(v) for v in official.values())
+    kept = sum(len(v) for v in session.raw.values())
+    assert gap.lost == total - kept > 0
+    assert f"bytes {gap.byte_start}-{gap.byte_end}" in session.problem
+    assert f"log time {middle.message_start_time / 1e9:.3f}-" in session.problem
+    assert f"{kept} of {total} messages recovered" in session.problem
+    # every message outside the damaged chunk, before and after it, in order
+    for topic, msgs in session.raw.items():
+        n = gap.before.get(topic, 0)
+        assert [(t, bytes(d)) for t, d in msgs[:n]] == official[topic][:n]
+        lost = len(official[topic]) - len(msgs)
+        assert [(t, bytes(d)) for t, d in msgs[n:]] == official[topic][n + lost:]
+    assert session.count("/state") > gap.before["/state"]  # the chunks after it were read
+
+
+def test_a_damaged_session_replays_up_to_its_gap_and_says_what_it_left_out(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    bad = tmp_path / "damaged.mcap"
+    damage(RUN, bad, [len(chunks(RUN)) // 2])
+    after = load_session(bad).count("/state") - load_session(bad).gaps[0].before["/state"]
     code, text = replay(bad, capsys)
-    assert code == 0 and "recovered" in text
+    assert code == 0, text  # what is there up to the gap replays bit-exactly
+    assert "warning: damaged session" in text and "truncated" not in text
+    assert "the session has 1 gap, bytes" in text
+    assert f"the {after} /state messages read after it are neither checked nor re-run" in text
+    assert "verdict: bit-exact up to the gap (log time" in text
+
+
+def test_two_damaged_chunks_are_both_named(tmp_path: Path) -> None:
+    bad = tmp_path / "damaged.mcap"
+    hit = damage(RUN, bad, [2, 6])
+    session = load_session(bad)
+    assert [g.byte_start for g in session.gaps] == [c.chunk_start_offset for c in hit]
+    assert session.problem.startswith("2 damaged chunks skipped: bytes ")
+
+
+def test_a_damaged_chunk_with_a_damaged_summary_is_read_up_to_it_and_called_damaged(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    bad = tmp_path / "damaged.mcap"
+    (middle,) = damage(RUN, bad, [len(chunks(RUN)) // 2], summary=True)
+    session = load_session(bad)
+    assert session.damaged and not session.truncated
+    assert "index unreadable" in session.problem and "read up to the damage" in session.problem
+    assert f"damaged at bytes {middle.chunk_start_offset}-" in session.problem
+    assert max(t for t, _ in session.raw["/state"]) < middle.message_start_time
+    code, text = replay(bad, capsys)
+    assert code == 0, text
+    assert "warning: damaged session" in text and "nothing after it could be read" in text
 
 
 def test_the_verdict_names_only_the_outputs_it_compared(

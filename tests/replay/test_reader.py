@@ -20,4 +20,4 @@ def test_every_message_is_the_official_readers_in_the_same_order(path: Path) -> 
         for _, channel, m in make_reader(f).iter_messages(log_time_order=False):
             official.setdefault(channel.topic, []).append((m.log_time, bytes(m.data)))
     assert {t: [(a, bytes(b)) for a, b in v] for t, v in session.raw.items()} == official
-    assert not session.truncated
+    assert not session.truncated and not session.damaged
