@@ -13,14 +13,21 @@ Every session is recorded by the real programs, as a user would:
   kinematic stub behind its A/D and coils (needs avr-gcc and simavr);
 - ``regressions/*.mcap``: for every faulty system of :mod:`replay.faults`, the shrunk
   failure ``fourphase check`` finds for it; the suite keeps them as regression cases.
+
+Each session is recorded to a temporary file beside it (``.NAME.partial``) and replaces
+the old one only once it is complete (the program succeeded and the file reads back whole,
+neither truncated nor damaged); a recording that fails leaves the old session as it was.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import subprocess
 import sys
 import tempfile
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 TERRAINS = ("flat", "incline", "decline", "uneven")
@@ -33,25 +40,50 @@ def _fourphase(*args: str, timeout: float = 300) -> None:
         raise SystemExit(f"{' '.join(cmd)} failed ({out.returncode}):\n{out.stdout}{out.stderr}")
 
 
+@contextmanager
+def replacing(path: Path) -> Iterator[Path]:
+    """A temporary file beside ``path`` to record into: it replaces ``path`` once it is a
+    complete session, and is removed whatever happens (``path`` is then left as it was)."""
+    from replay.exceptions import SessionFileError
+    from replay.reader import load_session
+
+    tmp = path.with_name(f".{path.name}.partial")
+    tmp.unlink(missing_ok=True)
+    try:
+        try:
+            yield tmp
+            session = load_session(tmp)
+            if session.truncated or session.damaged:
+                raise SystemExit(f"{tmp} is incomplete: {session.problem}")
+        except SessionFileError as exc:
+            raise SystemExit(str(exc)) from None
+        except SystemExit as exc:
+            raise SystemExit(f"{exc.code}\ncorpus: {path} is left as it was") from None
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
 def record_sim(out: Path, seconds: float) -> list[Path]:
     paths = []
     for i, terrain in enumerate(TERRAINS):
         p = out / f"sim-{terrain}.mcap"
-        p.unlink(missing_ok=True)
-        _fourphase("sim", "--terrain", terrain, "--duration", str(seconds), "--seed", str(i + 1),
-                   "--log", str(p))
+        with replacing(p) as tmp:
+            _fourphase("sim", "--terrain", terrain, "--duration", str(seconds), "--seed",
+                       str(i + 1), "--log", str(tmp))
         paths.append(p)
     p = out / "sim-learn.mcap"
-    p.unlink(missing_ok=True)
-    _fourphase("sim", "--learn", "--duration", str(2 * seconds), "--seed", "3", "--log", str(p))
+    with replacing(p) as tmp:
+        _fourphase("sim", "--learn", "--duration", str(2 * seconds), "--seed", "3", "--log",
+                   str(tmp))
     return [*paths, p]
 
 
 def record_run(out: Path, seconds: float) -> Path:
     p = out / "run-hilsim.mcap"
-    p.unlink(missing_ok=True)
-    _fourphase("run", "--port", "hilsim://robot?terrain=flat&seed=2", "--duration", str(seconds),
-               "--log", str(p), "--no-rt", "--quiet", "--reconnect", "0")
+    with replacing(p) as tmp:
+        _fourphase("run", "--port", "hilsim://robot?terrain=flat&seed=2", "--duration",
+                   str(seconds), "--log", str(tmp), "--no-rt", "--quiet", "--reconnect", "0")
     return p
 
 
@@ -65,10 +97,9 @@ def record_simavr(out: Path, seconds: float) -> Path | None:
         print(f"corpus: skipping the simavr session (missing {', '.join(missing)})")
         return None
     p = out / "run-simavr.mcap"
-    p.unlink(missing_ok=True)
     model = RobotModel(load_robot(), "flat", seed=1)
-    with SimavrBoard(plant=model, drive_window_ms=20) as board:
-        _fourphase("run", "--port", board.url, "--duration", str(seconds), "--log", str(p),
+    with replacing(p) as tmp, SimavrBoard(plant=model, drive_window_ms=20) as board:
+        _fourphase("run", "--port", board.url, "--duration", str(seconds), "--log", str(tmp),
                    "--no-rt", "--quiet", "--reconnect", "0")
     return p
 
@@ -92,7 +123,8 @@ def record_regressions(out: Path, source: Path) -> list[Path]:
                 [CAUGHT_BY[name]]), examples=200, seed=seed, system=system, max_len=400)
             if verdict.failure is not None:
                 p = folder / f"{name.split(':')[1]}.mcap"
-                write_failure(verdict.failure, p, source=source.name, seed=seed)
+                with replacing(p) as tmp:
+                    write_failure(verdict.failure, tmp, source=source.name, seed=seed)
                 paths.append(p)
                 break
         else:
