@@ -7,6 +7,9 @@ one test per property (``session.mcap::property``), each running the same search
 shrunk example and written as a session file (to ``--fourphase-out``, default the test's
 temporary directory) that ``fourphase replay`` reproduces.  When no test paths are given
 on the command line, only the sessions are collected.
+
+A session file that cannot be used is read once: the first of its tests to run fails
+saying why, and the others are skipped, naming that test.
 """
 
 from __future__ import annotations
@@ -73,6 +76,10 @@ def pytest_collect_file(file_path: Path, parent: pytest.Collector) -> pytest.Col
 class SessionFile(pytest.File):
     """One session file: a test per property."""
 
+    _trace: Any = None
+    unusable: str | None = None  #: why the file cannot be used, once it was read
+    reported_by: str | None = None  #: the test that reported it
+
     def collect(self) -> Iterator[pytest.Item]:
         from replay.properties import PROPERTIES
 
@@ -80,14 +87,18 @@ class SessionFile(pytest.File):
             yield PropertyItem.from_parent(self, name=prop.name)
 
     def trace(self) -> Any:
-        cached = getattr(self, "_trace", None)
-        if cached is None:
+        """The session's trace, read once; ``None`` if the file cannot be used
+        (:attr:`unusable` says why)."""
+        if self._trace is None and self.unusable is None:
+            from replay.exceptions import ReplayError
             from replay.reader import load_session
             from replay.trace import trace_from_session
 
-            cached, _ = trace_from_session(load_session(self.path))
-            self._trace = cached
-        return cached
+            try:
+                self._trace, _ = trace_from_session(load_session(self.path))
+            except ReplayError as exc:
+                self.unusable = str(exc)
+        return self._trace
 
 
 class PropertyItem(pytest.Item):
@@ -107,8 +118,15 @@ class PropertyItem(pytest.Item):
             system = system_named(cfg.getoption("fourphase_system"))
         except KeyError as exc:
             raise pytest.UsageError(str(exc.args[0])) from None
+        trace = parent.trace()
+        if trace is None:
+            if parent.reported_by is not None:
+                pytest.skip(f"{parent.path.name} cannot be used (reported by "
+                            f"{parent.path.name}::{parent.reported_by})")
+            parent.reported_by = self.name
+            raise SessionUnusable(f"{parent.unusable}\n  (none of its properties can be "
+                                  "checked: its other tests are skipped)")
         try:
-            trace = parent.trace()
             (verdict,) = check_trace(trace, source=str(parent.path),
                                      properties=by_name([self.name]),
                                      examples=cfg.getoption("fourphase_examples"), seed=seed,

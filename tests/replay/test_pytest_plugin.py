@@ -50,6 +50,22 @@ def test_a_failing_session_fails_its_test_with_the_shrunk_example(tmp_path: Path
     assert "2 passed" in text
 
 
+def test_an_unusable_session_fails_once_and_its_other_properties_are_skipped(
+        tmp_path: Path) -> None:
+    sessions = tmp_path / "sessions"
+    sessions.mkdir()
+    shutil.copy(SIMS[0], sessions / "walk.mcap")
+    (sessions / "broken.mcap").write_bytes(b"not a session")
+    out = pytest_run(tmp_path, "--fourphase-sessions", str(sessions),
+                     "--fourphase-examples", "1", "-rs")
+    text = out.stdout + out.stderr
+    assert out.returncode == 1, text
+    assert "1 failed, 11 passed, 10 skipped" in text  # the good file's 11 tests as before
+    assert text.count("is not an MCAP file") == 1 and "Traceback" not in text
+    assert "none of its properties can be checked" in text
+    assert "broken.mcap cannot be used (reported by broken.mcap::" in text
+
+
 def test_without_the_option_the_plugin_changes_nothing(tmp_path: Path) -> None:
     (tmp_path / "test_x.py").write_text("def test_x():\n    assert True\n")
     shutil.copy(SIMS[0], tmp_path / "walk.mcap")
