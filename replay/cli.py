@@ -8,6 +8,11 @@ much was usable); 3 an input differs from
 the wire; 4 a decision of the runner differs; 5 a command; 6 an observation (the earliest
 divergence decides); 7 ``--strict`` and the session was recorded by another code version
 or robot description; 8 a session written by ``fourphase check`` whose property still fails.
+
+``--plot`` does not change the replay's verdict or exit code: a plot that cannot be drawn
+(a session without ``/observation``, records that lack what it needs, a write that fails)
+is said on stderr and no plot is written; with ``--no-rerun`` the plot is all that is
+asked, and such a failure exits 2.
 """
 
 from __future__ import annotations
@@ -36,7 +41,9 @@ def register(sub: Any) -> None:
     p.add_argument("file", type=Path, help="session .mcap file")
     p.add_argument("--plot", type=Path, default=None,
                    help="write the behaviour plot to this file (.png, .svg, .pdf, ...; no "
-                        "suffix: .png)")
+                        "suffix: .png); a plot that cannot be drawn (e.g. no /observation) "
+                        "is said on stderr and leaves the replay's exit code as it is "
+                        "(with --no-rerun, where the plot is all that is asked: 2)")
     p.add_argument("--no-rerun", action="store_true", help="only read and summarise")
     p.add_argument("--strict", action="store_true",
                    help="refuse a session recorded by another code version or robot description")
@@ -101,25 +108,36 @@ def _main(args: argparse.Namespace, session: Session) -> int:
         if code == EXIT_OK and _is_check_session(session):
             code = _recheck(session, rep)
     if args.plot is not None:
+        why = _plot(session, args.plot)
+        if why is not None:
+            _err(f"no plot written: {why}" + (
+                "" if args.no_rerun else f" (the exit code is the replay's: {code})"))
+            if args.no_rerun:  # the plot was all that was asked for
+                return EXIT_BAD_FILE
+    return code
+
+
+def _plot(session: Session, out: Path) -> str | None:
+    """Draw the behaviour plot to ``out``; why it could not be drawn, or ``None``."""
+    try:
         obs = session.observations
         if not obs:
-            _err("no observations to plot")
-            return EXIT_BAD_FILE
+            return (f"{session.path} has no /observation records, which hold the legs' "
+                    "behaviours the plot shows")
         answered = session.answered_states
-        try:
-            t0 = answered[0]["t_us"]
-            t = np.array([s["t_us"] - t0 for s in answered[: len(obs)]]) / 1e6
-            codes = np.array([[leg["code"] for leg in o["legs"]] for o in obs[: len(t)]])
-            path = behaviour_plot(t, codes, args.plot, title=str(session.path.name))
-        except (KeyError, IndexError, TypeError, ValueError) as exc:
-            _err(f"cannot plot {session.path}: its /state or /observation records lack what "
-                 f"the plot needs ({type(exc).__name__}: {exc})")
-            return EXIT_BAD_FILE
-        except OSError as exc:
-            _err(f"cannot write the plot {args.plot}: {exc}")
-            return EXIT_BAD_FILE
-        print(f"  behaviour plot: {path}")
-    return code
+        t0 = answered[0]["t_us"]
+        t = np.array([s["t_us"] - t0 for s in answered[: len(obs)]]) / 1e6
+        codes = np.array([[leg["code"] for leg in o["legs"]] for o in obs[: len(t)]])
+        path = behaviour_plot(t, codes, out, title=str(session.path.name))
+    except ReplayError as exc:
+        return str(exc)
+    except (KeyError, IndexError, TypeError, ValueError) as exc:
+        return (f"the /state or /observation records of {session.path} lack what the plot "
+                f"needs ({type(exc).__name__}: {exc})")
+    except OSError as exc:
+        return f"cannot write {out}: {exc}"
+    print(f"  behaviour plot: {path}")
+    return None
 
 
 #: what each compared channel holds, as the verdict names it

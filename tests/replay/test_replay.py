@@ -189,3 +189,44 @@ def test_a_plot_that_cannot_be_written_is_refused_before_the_rerun(
     assert out.out == ""  # nothing re-run
     assert not list(tmp_path.parent.glob(f"{tmp_path.name}.png"))
     assert not list(tmp_path.iterdir())
+
+
+def test_a_plot_that_cannot_be_drawn_keeps_the_replays_verdict_and_exit_code_and_says_why(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    bad = rewrite(RUN, tmp_path / "noobs.mcap",
+                  lambda topic, i, data: None if topic == "/observation" else data)
+    code = fourphase(["replay", str(bad), "--jobs", "1", "--plot", str(tmp_path / "b.png")])
+    out = capsys.readouterr()
+    assert code == 0, out.out + out.err  # the replay's own verdict: bit-exact
+    assert "verdict: bit-exact" in out.out
+    assert "no plot written:" in out.err and "has no /observation records" in out.err
+    assert "the exit code is the replay's: 0" in out.err and "Traceback" not in out.err
+    assert not (tmp_path / "b.png").exists()
+
+
+def test_a_divergence_is_still_its_exit_code_when_the_plot_cannot_be_drawn(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    def change(topic: str, i: int, data: bytes) -> bytes | None:
+        if topic == "/observation":
+            return None
+        if topic == "/summary":  # the recording claims one answer more than the re-run
+            return edit_json("/summary", 0, lambda d: d.__setitem__(
+                "answered", d["answered"] + 1))(topic, i, data)
+        return data
+
+    bad = rewrite(RUN, tmp_path / "noobs.mcap", change)
+    code = fourphase(["replay", str(bad), "--jobs", "1", "--plot", str(tmp_path / "b.png")])
+    out = capsys.readouterr()
+    assert code == EXIT_CODES["decision"], out.out + out.err
+    assert "verdict: decision divergence" in out.out
+    assert "no plot written:" in out.err and "the exit code is the replay's: 4" in out.err
+
+
+def test_with_no_rerun_a_plot_that_cannot_be_drawn_exits_2(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    bad = rewrite(RUN, tmp_path / "noobs.mcap",
+                  lambda topic, i, data: None if topic == "/observation" else data)
+    code = fourphase(["replay", str(bad), "--no-rerun", "--plot", str(tmp_path / "b.png")])
+    out = capsys.readouterr()
+    assert code == 2 and "no plot written:" in out.err
+    assert "exit code is the replay's" not in out.err
