@@ -173,7 +173,9 @@ def test_a_link_that_is_pulled_mid_run_without_reconnect_ends_the_session(
         summary = runner.run()
     assert isinstance(runner.error, LinkClosedError)
     assert summary.stop_reason.startswith("fault: ")
-    assert "went away" in summary.stop_reason
+    # the loop finds the closed link on its next read ("went away") or, on a loaded
+    # machine, on the write of the answer before it ("link is closed"): a fault either way
+    assert "went away" in summary.stop_reason or "link is closed" in summary.stop_reason
     assert "did not acknowledge" in summary.safe_stop
 
 
