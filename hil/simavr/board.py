@@ -36,6 +36,37 @@ FIRMWARE_ELF = FIRMWARE_DIR / "build" / "firmware.elf"
 HARNESS_BIN = HARNESS_DIR / "build" / "fp_simavr"
 
 
+#: ``e_machine`` of an Atmel AVR ELF (the ELF specification's EM_AVR)
+EM_AVR = 83
+
+
+def elf_problem(path: Path) -> str | None:
+    """What keeps ``path`` from being a firmware ELF simavr can run, or None.
+
+    Checked before simavr starts (which otherwise fails on a directory or another file with
+    a crash report): it must exist, be a regular file, readable, and carry a 32-bit
+    little-endian ELF header for the AVR (``e_machine`` 83), as ``avr-gcc`` writes it.
+    """
+    if not path.exists():
+        return f"firmware ELF {path} does not exist"
+    if path.is_dir():
+        return f"firmware ELF {path} is a directory, not an ELF file"
+    if not path.is_file():
+        return f"firmware ELF {path} is not a regular file"
+    try:
+        with path.open("rb") as f:
+            head = f.read(20)
+    except OSError as exc:
+        return f"firmware ELF {path} cannot be read: {exc.strerror or exc}"
+    if head[:4] != b"\x7fELF":
+        return f"firmware ELF {path} is not an ELF file (no ELF header)"
+    machine = int.from_bytes(head[18:20], "little" if head[5:6] == b"\x01" else "big")
+    if head[4:5] != b"\x01" or head[5:6] != b"\x01" or machine != EM_AVR:
+        return (f"firmware ELF {path} is an ELF file for another processor (e_machine "
+                f"{machine}), not for the AVR (83)")
+    return None
+
+
 def tools_missing() -> list[str]:
     """The external tools the board needs that are not on PATH (empty if all are)."""
     return [t for t in ("make", "cc", "avr-gcc", "simavr") if shutil.which(t) is None]
@@ -67,8 +98,8 @@ def ensure_built(elf: Path | None = None) -> tuple[Path, Path]:
     if elf is None:
         _make(FIRMWARE_DIR, "all")
         elf = FIRMWARE_ELF
-    elif not elf.is_file():
-        raise SimavrError(f"firmware ELF {elf} does not exist")
+    elif (problem := elf_problem(elf)) is not None:
+        raise SimavrError(problem)
     return elf, HARNESS_BIN
 
 

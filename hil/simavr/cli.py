@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from hil.exceptions import HilError, SimavrError
-from hil.simavr.board import SimavrBoard
+from hil.simavr.board import SimavrBoard, elf_problem
 
 #: the firmware's PWM period (ms): the model sees the coil drive averaged over it, as the
 #: cylinders integrate it (tests/scenarios/test_firmware_in_the_loop.py does the same)
@@ -73,8 +73,8 @@ def run_sim(args: argparse.Namespace) -> int:
                                seed=1 if args.seed is None else args.seed)
         except (HilError, ValueError) as exc:
             return _refuse(str(exc))
-    if args.elf is not None and not args.elf.is_file():
-        return _refuse(f"firmware ELF {args.elf} does not exist")
+    if args.elf is not None and (problem := elf_problem(args.elf)) is not None:
+        return _refuse(problem)
     stop = threading.Event()
     # Ctrl-C too: a KeyboardInterrupt landing between the first line and the wait loop
     # would skip the report (and exit 130); installed before the board starts: no window

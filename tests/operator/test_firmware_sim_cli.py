@@ -16,6 +16,7 @@ from outside is re-run (``tests/realtime.py``).
 
 from __future__ import annotations
 
+import os
 import re
 import signal
 import subprocess
@@ -104,6 +105,9 @@ BAD = [
     (["--seed", "-2"], "--seed must be an integer >= 0"),
     (["--plant", "held", "--terrain", "flat"], "--terrain and --seed are for the robot model"),
     (["--elf", "/nonexistent/fw.elf"], "firmware ELF /nonexistent/fw.elf does not exist"),
+    (["--elf", "/tmp"], "firmware ELF /tmp is a directory, not an ELF file"),
+    (["--elf", __file__], f"firmware ELF {__file__} is not an ELF file (no ELF header)"),
+    (["--elf", os.path.realpath(sys.executable)], "is an ELF file for another processor"),
 ]
 
 
@@ -113,3 +117,13 @@ def test_bad_options_are_refused_before_simavr_starts(argv: list[str], message: 
                        timeout=60, check=False)
     assert r.returncode == 2, r.stdout + r.stderr
     assert message in r.stderr and "Traceback" not in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1, r.stderr  # one line: simavr never started
+
+
+def test_an_avr_elf_header_is_taken_as_firmware(tmp_path: Path) -> None:
+    from hil.simavr.board import elf_problem
+
+    elf = tmp_path / "fw.elf"  # what avr-gcc writes: ELF32, little-endian, e_machine 83
+    elf.write_bytes(b"\x7fELF\x01\x01\x01" + bytes(9) + (2).to_bytes(2, "little")
+                    + (83).to_bytes(2, "little") + bytes(32))
+    assert elf_problem(elf) is None
