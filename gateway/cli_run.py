@@ -114,6 +114,21 @@ def _int_in(lo: int, hi: int) -> Any:
     return parse
 
 
+def seed_arg(text: str) -> int:
+    """``--seed`` of every command (``run``, ``sim``, ``device serve``, ``firmware sim``):
+    :func:`gateway.robot.seed_problem`'s rule, the robot file's ``learner.seed``."""
+    from gateway.robot import seed_problem
+
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+    problem = seed_problem(v)
+    if problem is not None:
+        raise argparse.ArgumentTypeError(problem)
+    return v
+
+
 def add_session_options(p: argparse.ArgumentParser) -> None:
     """The options of a gateway session shared by ``run`` and the operator's commands."""
     p.add_argument("--port", default="auto",
@@ -124,7 +139,7 @@ def add_session_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--robot", type=Path, default=None, help="robot description TOML")
     p.add_argument("--terrain", default=None,
                    help="terrain of the built-in simulated robot (default flat)")
-    p.add_argument("--seed", type=_int_in(0, 2**63 - 1), default=None,
+    p.add_argument("--seed", type=seed_arg, default=None,
                    help="seed of the simulated robot and of the learner (any integer >= 0)")
     p.add_argument("--session", type=_int_in(1, 0xFFFF), default=None,
                    help="session id of the first connection (default: a fresh random one "

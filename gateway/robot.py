@@ -25,6 +25,7 @@ from gateway.exceptions import RobotDescriptionError
 __all__ = [
     "LEGAL_PSS",
     "LEG_NAMES",
+    "SEED_MAX",
     "CppDescription",
     "CylinderDescription",
     "DutyDescription",
@@ -36,6 +37,7 @@ __all__ = [
     "TimeoutsDescription",
     "load_robot",
     "parse_robot",
+    "seed_problem",
 ]
 
 LEG_NAMES: tuple[str, ...] = ("LF", "RF", "LB", "RB")  #: order of ``RobotDescription.legs``
@@ -43,6 +45,20 @@ CYLINDERS: tuple[str, ...] = ("alpha", "beta", "gamma", "delta")
 N_VALVES = 16
 N_ADC = 16
 N_DI = 12
+
+#: The largest seed (of the learner, ``learner.seed``, and of the simulated robot).  A seed is
+#: an integer 0..SEED_MAX: ``random.Random`` seeds with the absolute value, so a negative seed
+#: would repeat the run of its positive twin (the model and the learner alike).
+SEED_MAX = 2**63 - 1
+
+
+def seed_problem(seed: int) -> str | None:
+    """Why ``seed`` is not a seed (the one rule for every command and the robot file), or None."""
+    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed <= SEED_MAX:
+        return (f"a seed is an integer within 0..{SEED_MAX} (a negative one would repeat "
+                f"the run of its positive twin), got {seed!r}")
+    return None
+
 
 #: The four phase signal sets the CPP cycles through (digits LF LB RF RB, each 0→3→2→1→0).
 LEGAL_PSS: tuple[str, ...] = ("0321", "3210", "2103", "1032")
@@ -411,7 +427,7 @@ def parse_robot(data: Mapping[str, Any]) -> RobotDescription:
     t = top.table("learner")
     learner = LearnerDescription(
         enabled=t.get_bool("enabled"),
-        seed=t.get_int("seed", 0, 2**63 - 1),
+        seed=t.get_int("seed", 0, SEED_MAX),
         alpha=t.get_float("alpha", 0.0, 1.0),
         gamma=t.get_float("gamma", 0.0, 1.0),
         epsilon=t.get_float("epsilon", 0.0, 1.0),

@@ -20,6 +20,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from gateway.cli_run import seed_arg
 from hil.exceptions import HilError
 from hil.plant import HeldPlant, Plant
 from hil.virtual_device import VirtualDevice
@@ -34,7 +35,8 @@ def register(sub: Any) -> None:
                    help="what stands behind it: the kinematic robot model, the robot lifted "
                         "on a bench stand (free cylinders), or held inputs")
     s.add_argument("--terrain", default="flat", help="terrain for the robot model")
-    s.add_argument("--seed", type=int, default=1)
+    s.add_argument("--seed", type=seed_arg, default=1,
+                   help="seed of the robot model or the stand (an integer >= 0; default 1)")
     s.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
     s.add_argument("--can", default=None, metavar="URL",
                    help="serve on a CAN bus instead of a pty: can://INTERFACE/CHANNEL?node=1")

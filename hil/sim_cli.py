@@ -25,6 +25,7 @@ import time
 from typing import Any
 
 from firmware_proto.messages import Cmd, DeviceState, State, StateFlags
+from gateway.cli_run import seed_arg
 from gateway.controller import StepResult
 from gateway.exceptions import GatewayError
 from gateway.robot import load_robot
@@ -56,7 +57,8 @@ def register(subparsers: Any) -> None:
     mode.add_argument("--wci", type=_wci, default=None, metavar="MS",
                       help="fixed walking cycle interval in ms (default: the robot's, 500)")
     mode.add_argument("--learn", action="store_true", help="let the Sarsa learner pick the WCI")
-    p.add_argument("--seed", type=int, default=0, help="seed of the model and the learner")
+    p.add_argument("--seed", type=seed_arg, default=0,
+                   help="seed of the model and the learner (an integer >= 0; default 0)")
     p.add_argument("--trace-lambda", type=float, default=None, metavar="L",
                    help="learn by Sarsa(lambda) with this trace decay, 0..1 (implies --learn)")
     p.add_argument("--refine", action="store_true",

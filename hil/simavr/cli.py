@@ -18,6 +18,7 @@ import threading
 from pathlib import Path
 from typing import Any
 
+from gateway.cli_run import seed_arg
 from hil.exceptions import HilError, SimavrError
 from hil.simavr.board import SimavrBoard, elf_problem
 
@@ -46,8 +47,8 @@ def register(subparsers: Any) -> None:
     sim.add_argument("--terrain", default=None,
                      help="terrain of the robot model: flat (default), incline, decline, "
                           "uneven, slope:DEG, obstacles:MM")
-    sim.add_argument("--seed", type=int, default=None,
-                     help="seed of the robot model and its terrain (default 1)")
+    sim.add_argument("--seed", type=seed_arg, default=None,
+                     help="seed of the robot model and its terrain (an integer >= 0; default 1)")
     sim.set_defaults(func=run_sim)
     fw.set_defaults(func=lambda args: (fw.print_help(), 2)[1])
 
@@ -64,8 +65,6 @@ def run_sim(args: argparse.Namespace) -> int:
             return _refuse("--terrain and --seed are for the robot model; with --plant held "
                            "every input is held")
     else:
-        if args.seed is not None and args.seed < 0:
-            return _refuse(f"--seed must be an integer >= 0, got {args.seed}")
         from hil.model.robot import RobotModel
 
         try:

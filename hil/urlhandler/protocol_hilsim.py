@@ -7,7 +7,7 @@
   cylinders, for ``fourphase io`` and ``fourphase calibrate``).
 - Otherwise a new virtual device is started with the kinematic robot model behind it,
   configured by the query: ``hilsim://robot?terrain=flat&seed=1`` (``terrain`` as for
-  ``fourphase sim --terrain``; ``seed`` an integer).  ``hilsim://held`` puts a
+  ``fourphase sim --terrain``; ``seed`` an integer >= 0).  ``hilsim://held`` puts a
   :class:`~hil.plant.HeldPlant` behind it instead.
 
 The device runs in real time in a thread of this process; closing the port stops it
@@ -21,6 +21,7 @@ import urllib.parse
 
 from serial.serialutil import PortNotOpenError, SerialBase, SerialException
 
+from gateway.robot import seed_problem
 from hil.exceptions import HilError, HilUrlError
 from hil.plant import HeldPlant, Plant
 from hil.virtual_device import PipeEnd, VirtualDevice
@@ -43,9 +44,13 @@ def unregister_device(name: str) -> None:
 
 def _seed(query: dict[str, list[str]]) -> int:
     try:
-        return int(query.get("seed", ["1"])[0])
+        seed = int(query.get("seed", ["1"])[0])
     except ValueError:
         raise HilUrlError(f"hilsim: seed must be an integer, got {query['seed'][0]!r}") from None
+    problem = seed_problem(seed)
+    if problem is not None:
+        raise HilUrlError(f"hilsim: seed={seed}: {problem}")
+    return seed
 
 
 def _robot_plant(query: dict[str, list[str]]) -> Plant:

@@ -48,6 +48,7 @@ BAD = [
     (["--reconnect", "-3"], "must be a finite number >= 0"),
     (["--link-loss", "0"], "must be a finite number > 0"),
     (["--baud", "fast"], "not an integer"),
+    (["--port", "hilsim://robot?seed=-2"], "seed=-2: a seed is an integer within 0.."),
 ]
 
 

@@ -134,6 +134,21 @@ def test_fourphase_sim_refuses_a_bad_flag_before_it_creates_the_log(
     assert not log.exists(), "the corrected command can use the same --log"
 
 
+@pytest.mark.parametrize("command", [["sim"], ["run", "--no-rt"], ["device", "serve"],
+                                     ["firmware", "sim"]], ids=" ".join)
+def test_a_negative_seed_is_refused_by_every_command_by_the_robot_files_rule(
+    command: list[str], tmp_path: Path, capsys: pytest.CaptureFixture[str],
+) -> None:
+    log = tmp_path / "s.mcap"
+    with pytest.raises(SystemExit) as refused:
+        fourphase([*command, "--seed", "-3", "--duration", "1",
+                   *(["--log", str(log)] if command[0] in ("sim", "run") else [])])
+    assert refused.value.code == 2
+    err = capsys.readouterr().err
+    assert "argument --seed: a seed is an integer within 0..9223372036854775807" in err
+    assert "got -3" in err and not log.exists()
+
+
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_a_signal_during_fourphase_sim_log_finishes_the_file_and_exits_128_plus_n(
     sig: signal.Signals, tmp_path: Path,

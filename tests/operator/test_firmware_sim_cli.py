@@ -102,7 +102,7 @@ def test_sigterm_ends_the_sim_with_what_the_robot_did_and_held_keeps_todays_plan
 
 BAD = [
     (["--terrain", "lava"], "unknown terrain 'lava'"),
-    (["--seed", "-2"], "--seed must be an integer >= 0"),
+    (["--seed", "-2"], "argument --seed: a seed is an integer within 0.."),
     (["--plant", "held", "--terrain", "flat"], "--terrain and --seed are for the robot model"),
     (["--elf", "/nonexistent/fw.elf"], "firmware ELF /nonexistent/fw.elf does not exist"),
     (["--elf", "/tmp"], "firmware ELF /tmp is a directory, not an ELF file"),
@@ -117,7 +117,8 @@ def test_bad_options_are_refused_before_simavr_starts(argv: list[str], message: 
                        timeout=60, check=False)
     assert r.returncode == 2, r.stdout + r.stderr
     assert message in r.stderr and "Traceback" not in r.stderr
-    assert len(r.stderr.strip().splitlines()) == 1, r.stderr  # one line: simavr never started
+    if argv[0] == "--elf":  # one line of ours (argparse's refusals add its usage): no simavr
+        assert len(r.stderr.strip().splitlines()) == 1, r.stderr
 
 
 def test_an_avr_elf_header_is_taken_as_firmware(tmp_path: Path) -> None:
