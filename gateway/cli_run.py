@@ -101,6 +101,14 @@ def _nonneg_float(text: str) -> float:
     return v
 
 
+def _integer(text: str) -> int:
+    """An integer whose range depends on the robot description (checked once it is read)."""
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+
+
 def _int_in(lo: int, hi: int) -> Any:
     def parse(text: str) -> int:
         try:
@@ -116,8 +124,8 @@ def _int_in(lo: int, hi: int) -> Any:
 
 def seed_arg(text: str) -> int:
     """``--seed`` of every command (``run``, ``sim``, ``device serve``, ``firmware sim``):
-    :func:`gateway.robot.seed_problem`'s rule, the robot file's ``learner.seed``."""
-    from gateway.robot import seed_problem
+    :func:`gateway.limits.seed_problem`'s rule, the robot file's ``learner.seed``."""
+    from gateway.limits import seed_problem
 
     try:
         v = int(text)
@@ -171,8 +179,9 @@ def register(sub: Any) -> None:
                    help="no operator console even in a terminal (print progress lines)")
     p.add_argument("--log", default="auto",
                    help="MCAP session file (default sessions/session-<time>.mcap; 'none' = off)")
-    p.add_argument("--wci", type=_int_in(1, 10_000), default=None,
-                   help="walking cycle interval, ms (not with --learn)")
+    p.add_argument("--wci", type=_integer, default=None,
+                   help="walking cycle interval, ms, within one control tick of the robot "
+                        "(5 ms at 200 Hz)..60000 (not with --learn)")
     p.add_argument("--learn", action="store_true", help="let the Sarsa learner choose the WCI")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     p.add_argument("--live", nargs="?", const="127.0.0.1:8765", default=None,
@@ -257,6 +266,8 @@ def run(args: argparse.Namespace) -> int:
             check_log_path(log_path)
         live = None if args.live is None else live_address(args.live)
         robot = load_robot(args.robot)
+        if args.wci is not None and (problem := robot.wci_problem(args.wci)) is not None:
+            raise UsageError(f"--wci {args.wci}: {problem}")
         controller = Controller(robot, wci_ms=args.wci, learn=args.learn or None,
                                 seed=args.seed)
         config = RunnerConfig(

@@ -21,11 +21,11 @@ from pathlib import Path
 from typing import Any
 
 from gateway.exceptions import RobotDescriptionError
+from gateway.limits import SEED_MAX, wci_problem, wci_range_ms
 
 __all__ = [
     "LEGAL_PSS",
     "LEG_NAMES",
-    "SEED_MAX",
     "CppDescription",
     "CylinderDescription",
     "DutyDescription",
@@ -37,7 +37,6 @@ __all__ = [
     "TimeoutsDescription",
     "load_robot",
     "parse_robot",
-    "seed_problem",
 ]
 
 LEG_NAMES: tuple[str, ...] = ("LF", "RF", "LB", "RB")  #: order of ``RobotDescription.legs``
@@ -45,20 +44,6 @@ CYLINDERS: tuple[str, ...] = ("alpha", "beta", "gamma", "delta")
 N_VALVES = 16
 N_ADC = 16
 N_DI = 12
-
-#: The largest seed (of the learner, ``learner.seed``, and of the simulated robot).  A seed is
-#: an integer 0..SEED_MAX: ``random.Random`` seeds with the absolute value, so a negative seed
-#: would repeat the run of its positive twin (the model and the learner alike).
-SEED_MAX = 2**63 - 1
-
-
-def seed_problem(seed: int) -> str | None:
-    """Why ``seed`` is not a seed (the one rule for every command and the robot file), or None."""
-    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed <= SEED_MAX:
-        return (f"a seed is an integer within 0..{SEED_MAX} (a negative one would repeat "
-                f"the run of its positive twin), got {seed!r}")
-    return None
-
 
 #: The four phase signal sets the CPP cycles through (digits LF LB RF RB, each 0→3→2→1→0).
 LEGAL_PSS: tuple[str, ...] = ("0321", "3210", "2103", "1032")
@@ -217,6 +202,15 @@ class RobotDescription:
     inputs: InputsDescription
     legs: tuple[LegDescription, ...]  #: LF, RF, LB, RB
     source: Mapping[str, Any] = field(repr=False, compare=False)  #: the validated mapping
+
+    @property
+    def wci_range_ms(self) -> tuple[int, int]:
+        """The walking cycle intervals this robot's controller can keep (:func:`wci_range_ms`)."""
+        return wci_range_ms(self.tick_hz)
+
+    def wci_problem(self, ms: int) -> str | None:
+        """Why ``ms`` cannot be this robot's walking cycle interval, or None."""
+        return wci_problem(ms, self.tick_hz)
 
     def ticks(self, ms: int | float) -> int:
         """A duration in ms quantised to whole ticks at ``tick_hz`` (at least 1)."""
@@ -418,9 +412,11 @@ def parse_robot(data: Mapping[str, Any]) -> RobotDescription:
     )
     t.done()
 
+    wci_lo, wci_hi = wci_range_ms(tick_hz)
     t = top.table("cpp")
     cpp = CppDescription(
-        wci_ms=t.get_int("wci_ms", 1, 60_000), initial_pss=t.get_str("initial_pss", LEGAL_PSS)
+        wci_ms=t.get_int("wci_ms", wci_lo, wci_hi),
+        initial_pss=t.get_str("initial_pss", LEGAL_PSS),
     )
     t.done()
 
@@ -442,10 +438,17 @@ def parse_robot(data: Mapping[str, Any]) -> RobotDescription:
         iw_quality=t.get_float("iw_quality", 0.0, 1.0),
     )
     t.done()
-    if learner.action_ms(learner.n_actions - 1) > 60_000:
+    if learner.action_ms(learner.n_actions - 1) > wci_hi:
         raise RobotDescriptionError(
-            "learner: the largest action wci_base_ms + n_actions * wci_step_ms exceeds 60000 ms",
+            f"learner: the largest action wci_base_ms + n_actions * wci_step_ms exceeds "
+            f"{wci_hi} ms",
             "learner.n_actions",
+        )
+    if learner.action_ms(0) < wci_lo:
+        raise RobotDescriptionError(
+            f"learner: the smallest action wci_base_ms + wci_step_ms is shorter than one "
+            f"control tick ({wci_lo} ms at tick_hz {tick_hz})",
+            "learner.wci_base_ms",
         )
 
     di_bits = _Unique("digital-input bit")

@@ -229,9 +229,9 @@ def run(
         raise ClosedLoopError("give exactly one of duration_s and cycles")
     if learn and wci_ms is not None:
         raise ClosedLoopError("when learning, the learner picks wci_ms: give one or neither")
-    if wci_ms is not None and not 1 <= wci_ms <= 10_000:
-        raise ClosedLoopError(f"wci_ms must be within 1..10000 ms, got {wci_ms}")
     robot = robot if robot is not None else load_robot()
+    if wci_ms is not None and (problem := robot.wci_problem(wci_ms)) is not None:
+        raise ClosedLoopError(f"wci_ms = {wci_ms}: {problem}")
     terr = parse_terrain(terrain, seed) if isinstance(terrain, str) else terrain
     model = RobotModel(robot, terr, seed)
     ctrl = Controller(robot, wci_ms=wci_ms, learn=learn, seed=seed)

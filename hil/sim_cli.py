@@ -55,7 +55,8 @@ def register(subparsers: Any) -> None:
                    help="robot seconds to walk (default 60; with --learn: 2000 learning steps)")
     mode = p.add_mutually_exclusive_group()
     mode.add_argument("--wci", type=_wci, default=None, metavar="MS",
-                      help="fixed walking cycle interval in ms (default: the robot's, 500)")
+                      help="fixed walking cycle interval in ms, within one control tick (5 ms) "
+                           "..60000 (default: the robot's, 500)")
     mode.add_argument("--learn", action="store_true", help="let the Sarsa learner pick the WCI")
     p.add_argument("--seed", type=seed_arg, default=0,
                    help="seed of the model and the learner (an integer >= 0; default 0)")
@@ -82,13 +83,11 @@ def _duration(text: str) -> float:
 
 
 def _wci(text: str) -> int:
+    """``--wci``: an integer here; its range is the robot's (``main`` checks it)."""
     try:
-        v = int(text)
+        return int(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
-    if not 1 <= v <= 10_000:
-        raise argparse.ArgumentTypeError(f"must be within 1..10000 ms, got {v}")
-    return v
 
 
 class _Stopped(Exception):
@@ -141,6 +140,8 @@ def main(args: argparse.Namespace) -> int:
         if learner:
             robot = robot.replace(learner=learner)
         terrain = parse_terrain(args.terrain, args.seed)
+        if args.wci is not None and (problem := robot.wci_problem(args.wci)) is not None:
+            raise HilError(f"--wci {args.wci}: {problem}")
     except (HilError, GatewayError) as exc:
         print(f"fourphase sim: {exc}", file=sys.stderr)
         return 2

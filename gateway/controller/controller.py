@@ -124,8 +124,9 @@ class Controller:
         self.robot = robot
         self.learning = robot.learner.enabled if learn is None else bool(learn)
         self.fixed_wci_ms = robot.cpp.wci_ms if wci_ms is None else int(wci_ms)
-        if self.fixed_wci_ms < 1:
-            raise ControllerError(f"wci_ms = {wci_ms}: the interval must be at least 1 ms")
+        problem = robot.wci_problem(self.fixed_wci_ms)
+        if problem is not None:
+            raise ControllerError(f"wci_ms = {wci_ms}: {problem}")
         self.learner = SarsaLearner(robot.learner, seed=seed)
         self.cpp = CentralPatternProducer(robot.cpp.initial_pss)
         self.legs: tuple[Subsumption[LegContext, Out], ...] = tuple(

@@ -21,7 +21,7 @@ import urllib.parse
 
 from serial.serialutil import PortNotOpenError, SerialBase, SerialException
 
-from gateway.robot import seed_problem
+from gateway.limits import seed_problem
 from hil.exceptions import HilError, HilUrlError
 from hil.plant import HeldPlant, Plant
 from hil.virtual_device import PipeEnd, VirtualDevice

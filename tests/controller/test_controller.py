@@ -277,9 +277,11 @@ def test_walking_quality_is_forward_plus_backward_over_all() -> None:
         walking_quality(np.array([[1.0, 1, 1, 1]]))
 
 
-def test_the_wci_option_must_be_positive() -> None:
-    with pytest.raises(ControllerError, match="at least 1 ms"):
-        Controller(ROBOT, wci_ms=0)
+def test_the_wci_option_must_be_within_one_tick_and_the_robot_files_limit() -> None:
+    for wci in (0, 4, 60_001):
+        with pytest.raises(ControllerError, match=r"must be within 5\.\.60000 ms"):
+            Controller(ROBOT, wci_ms=wci)
+    assert Controller(ROBOT, wci_ms=5).wci_ms == 5
 
 
 def test_a_walking_start_drives_valves_rather_than_locking_them_all() -> None:

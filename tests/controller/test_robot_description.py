@@ -134,6 +134,8 @@ def test_a_value_of_the_wrong_type_is_named(section: str, key: str, value: objec
         (("timeouts", "stall"), 0),
         (("gait", "stall_move"), 0.5),
         (("gait", "push_rate"), 0.0),
+        (("cpp", "wci_ms"), 4),  # shorter than one 5 ms tick at 200 Hz
+        (("cpp", "wci_ms"), 60_001),
     ],
 )
 def test_a_value_out_of_range_is_named(path: tuple[str, ...], value: object) -> None:
@@ -144,6 +146,13 @@ def test_a_value_out_of_range_is_named(path: tuple[str, ...], value: object) -> 
     table[path[-1]] = value
     err = error_of(data)
     assert err.key == ".".join(path) and "out of range" in str(err)
+
+
+def test_a_learner_action_shorter_than_one_tick_is_rejected() -> None:
+    data = packaged()
+    data["learner"].update(wci_base_ms=1, wci_step_ms=1)
+    err = error_of(data)
+    assert err.key == "learner.wci_base_ms" and "shorter than one control tick (5 ms" in str(err)
 
 
 def test_positions_out_of_order_are_rejected() -> None:

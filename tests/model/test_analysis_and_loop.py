@@ -122,7 +122,7 @@ def test_fourphase_sim_records_a_session(tmp_path: Path) -> None:
 
 
 @pytest.mark.parametrize("argv", [["--duration", "0"], ["--duration", "nan"],
-                                  ["--duration", "-3"], ["--wci", "0"]])
+                                  ["--duration", "-3"]])
 def test_fourphase_sim_refuses_a_bad_flag_before_it_creates_the_log(
     argv: list[str], tmp_path: Path, capsys: pytest.CaptureFixture[str],
 ) -> None:
@@ -132,6 +132,21 @@ def test_fourphase_sim_refuses_a_bad_flag_before_it_creates_the_log(
     assert refused.value.code == 2
     assert f"argument {argv[0]}: must be within" in capsys.readouterr().err
     assert not log.exists(), "the corrected command can use the same --log"
+
+
+@pytest.mark.parametrize("command", [["sim"], ["run", "--no-rt"]], ids=" ".join)
+@pytest.mark.parametrize("wci", ["0", "1", "4", "60001"])
+def test_sim_and_run_refuse_a_wci_the_controller_cannot_keep_naming_the_range(
+    command: list[str], wci: str, tmp_path: Path, capsys: pytest.CaptureFixture[str],
+) -> None:
+    log = tmp_path / "s.mcap"
+    assert fourphase([*command, "--wci", wci, "--duration", "1", "--log", str(log)]) == 2
+    err = capsys.readouterr().err
+    assert err.strip() == (
+        f"fourphase {command[0]}: --wci {wci}: the walking cycle interval must be within "
+        f"5..60000 ms, got {wci}: from one control tick at tick_hz 200 (the CPP fires at most "
+        "once a tick) to the robot description's limit of cpp.wci_ms")
+    assert not log.exists(), "refused before anything is created"
 
 
 @pytest.mark.parametrize("command", [["sim"], ["run", "--no-rt"], ["device", "serve"],
