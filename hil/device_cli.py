@@ -90,8 +90,8 @@ def serve(args: argparse.Namespace) -> int:
         try:
             path = device.serve_pty(link=args.link)
         except OSError as exc:
-            print(f"fourphase device serve: cannot make {args.link} point at the pty: {exc}",
-                  file=sys.stderr)
+            print(f"fourphase device serve: cannot make {args.link} point at the pty: "
+                  f"{exc.strerror or exc}", file=sys.stderr)
             return 2
     print(path, flush=True)
     print(f"virtual device ({args.plant}) serving on {path}; Ctrl-C to stop", file=sys.stderr,

@@ -81,15 +81,27 @@ def point_link(link: Path, target: str) -> None:
     ------
     OSError
         The link cannot be made (no such folder, no permission), or ``link`` is something
-        other than a symlink (a file of the user's): that is never replaced.
+        other than a symlink (a file of the user's): that is never replaced.  Its
+        ``filename`` is ``link`` and its ``strerror`` says what is wrong with that path (the
+        temporary name the link is made under is never the user's business).
     """
     if os.path.lexists(link) and not os.path.islink(link):
-        raise FileExistsError(errno.EEXIST, "it exists and is not a symlink (left alone)",
-                              str(link))
+        what = "a folder" if os.path.isdir(link) else "not a symlink"
+        raise FileExistsError(errno.EEXIST, f"it exists and is {what} (left alone)", str(link))
+    folder = link.parent
+    if not folder.exists():
+        raise FileNotFoundError(errno.ENOENT, f"its folder {folder} does not exist", str(link))
+    if not folder.is_dir():
+        raise NotADirectoryError(errno.ENOTDIR, f"{folder} is not a folder", str(link))
     tmp = link.with_name(f"{link.name}.{os.getpid()}.tmp")
-    tmp.unlink(missing_ok=True)
-    os.symlink(target, tmp)
-    os.replace(tmp, link)
+    try:
+        tmp.unlink(missing_ok=True)
+        os.symlink(target, tmp)
+        os.replace(tmp, link)
+    except OSError as exc:
+        with contextlib.suppress(OSError):
+            tmp.unlink(missing_ok=True)
+        raise OSError(exc.errno, f"{exc.strerror or exc} (in {folder})", str(link)) from None
 
 
 class VirtualDevice:

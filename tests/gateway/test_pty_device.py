@@ -77,8 +77,22 @@ def test_serve_names_the_link_it_could_not_make_and_exits_2(tmp_path: Path) -> N
          "--duration", "5", "--link", str(bad)],
         capture_output=True, text=True, timeout=30)
     assert proc.returncode == 2
-    assert f"cannot make {bad} point at the pty" in proc.stderr
-    assert "Traceback" not in proc.stderr
+    assert proc.stderr.strip() == (f"fourphase device serve: cannot make {bad} point at the "
+                                   f"pty: its folder {bad.parent} does not exist")
+
+
+def test_serve_names_a_file_in_the_way_of_the_links_folder_not_its_temporary_name(
+    tmp_path: Path,
+) -> None:
+    (tmp_path / "notes").write_text("a file")
+    bad = tmp_path / "notes" / "robot"
+    proc = subprocess.run(
+        [sys.executable, "-m", "gateway.cli", "device", "serve", "--plant", "held",
+         "--duration", "5", "--link", str(bad)],
+        capture_output=True, text=True, timeout=30)
+    assert proc.returncode == 2
+    assert proc.stderr.strip() == (f"fourphase device serve: cannot make {bad} point at the "
+                                   f"pty: {bad.parent} is not a folder")
 
 
 def test_serve_never_replaces_a_file_that_is_not_a_symlink_with_its_link(
