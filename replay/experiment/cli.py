@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import os
 import signal
 import sys
 import threading
@@ -99,7 +100,22 @@ def _unwritable(path: Path, exc: OSError) -> ExperimentError:
     return ExperimentError(f"cannot write the report to --out {path}: {exc.strerror or exc}")
 
 
+def _check_out(path: Path) -> None:
+    """Refuse an ``--out`` that cannot hold the report, creating nothing (so that the
+    scheduler can be reached first and a refusal leaves no folder behind)."""
+    folder = path
+    while not folder.exists() and folder != folder.parent:
+        folder = folder.parent
+    if not folder.is_dir():
+        raise ExperimentError(f"cannot write the report to --out {path}: {folder} is a file, "
+                              "not a folder")
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise ExperimentError(f"cannot write the report to --out {path}: {folder} is not "
+                              "writable (read-only or no permission)")
+
+
 def _out_folder(path: Path) -> Path:
+    """Make ``--out`` and write in it (what :func:`_check_out` could not know for sure)."""
     try:
         path.mkdir(parents=True, exist_ok=True)
         probe = path / ".fourphase-write-test"
@@ -120,22 +136,29 @@ def thesis(args: argparse.Namespace) -> Report:
         raise ExperimentError(f"--workers must be at least 1, got {args.workers}")
     if args.dask is not None:
         parse_dask_address(args.dask)  # (a malformed address must not leave --out behind)
-    out = _out_folder(args.out)
+    try:  # early, as before the runs; but made only once the runner is there
+        _check_out(args.out)
+    except OSError as exc:  # (a folder on the way that may not be looked into)
+        raise _unwritable(args.out, exc) from None
     plan = Plan.short(n) if args.quick else Plan.thesis(n)
     plan = dataclasses.replace(plan, seeds=pool[:n])
+    out = args.out
+    store: RunStore | None = None
     try:
-        store = RunStore(out / "runs", fresh=args.fresh)
-    except OSError as exc:
-        raise _unwritable(out, exc) from None
-    if store.stored:
-        print(f"{store.stored} finished runs kept in {store.folder}: those of this code are "
-              "not run again (--fresh runs everything)", flush=True)
-    try:
+        # the scheduler first: one that cannot be reached must not leave --out behind
         with make_runner(args.workers, args.dask) as runner:
+            out = _out_folder(args.out)
+            try:
+                store = RunStore(out / "runs", fresh=args.fresh)
+            except OSError as exc:
+                raise _unwritable(out, exc) from None
+            if store.stored:
+                print(f"{store.stored} finished runs kept in {store.folder}: those of this "
+                      "code are not run again (--fresh runs everything)", flush=True)
             results = run_thesis(plan, runner, progress=False if args.no_progress else None,
                                  store=store)
     except BaseException:
-        if store.kept or store.reused:
+        if store is not None and (store.kept or store.reused):
             print(f"fourphase experiment thesis: {store.kept + store.reused} finished runs are "
                   f"kept in {store.folder}; the same command goes on from them",
                   file=sys.stderr)

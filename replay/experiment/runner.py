@@ -18,6 +18,7 @@ from __future__ import annotations
 import logging
 import os
 import re
+import socket
 import sys
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Iterable, Sequence
@@ -60,6 +61,40 @@ def parse_dask_address(address: str) -> str:
             "or 127.0.0.1:8786"
         )
     return f"{m.group(1) or 'tcp'}://{m.group(2)}:{m.group(3)}"
+
+
+def _connect(addr: str, timeout_s: float) -> None:
+    """Open (and close) a TCP connection to ``addr``'s host and port, within ``timeout_s``.
+
+    ``distributed`` retries a refused connection until its timeout: a scheduler that is not
+    running (nothing listens on the port, the host says so at once) would cost the whole
+    timeout.  A refusal is reported at once; an address that does not answer still waits
+    ``timeout_s``.  Other failures (a name that does not resolve, no route) are left to the
+    handshake, as before.  ``inproc://`` is not TCP: nothing to try.
+
+    Raises
+    ------
+    ExperimentError
+        The connection was refused, or nothing answered within ``timeout_s``.
+    """
+    scheme, _, rest = addr.partition("://")
+    if scheme == "inproc":
+        return
+    host, _, port = rest.rpartition(":")
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=timeout_s).close()
+    except ConnectionRefusedError:
+        raise ExperimentError(
+            f"cannot reach the Dask scheduler at {addr}: the connection was refused (no "
+            "scheduler listens there: is it running, on that port?)"
+        ) from None
+    except TimeoutError:
+        raise ExperimentError(
+            f"cannot reach the Dask scheduler at {addr} within {timeout_s:g} s: no answer to "
+            "the connection"
+        ) from None
+    except OSError:
+        pass
 
 
 def _handshake(addr: str, timeout_s: float) -> None:
@@ -259,6 +294,7 @@ class DaskRunner(Runner):
         except ImportError as exc:  # pragma: no cover - a dependency of the package
             raise ExperimentError("--dask needs the 'distributed' package") from exc
         self._dist: Any = distributed  # (its API is untyped)
+        _connect(addr, timeout_s)
         _handshake(addr, timeout_s)
         try:
             self._client: Any = self._dist.Client(addr, timeout=timeout_s, set_as_default=False)

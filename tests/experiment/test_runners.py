@@ -203,6 +203,51 @@ def test_a_malformed_dask_address_creates_no_report_folder(
     assert not (tmp_path / "r").exists()
 
 
+def test_a_refused_dask_connection_fails_at_once_and_creates_no_report_folder(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    with socket.socket() as s:  # a loopback port nothing listens on: the connect is refused
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    t0 = time.monotonic()
+    code = fourphase(["experiment", "thesis", "--quick", "--no-progress",
+                      "--dask", f"tcp://127.0.0.1:{port}", "--out", str(tmp_path / "r")])
+    err = capsys.readouterr().err
+    assert code == 2 and time.monotonic() - t0 < 5, "not the 10 s timeout"
+    assert err.strip() == (f"fourphase experiment thesis: cannot reach the Dask scheduler at "
+                           f"tcp://127.0.0.1:{port}: the connection was refused (no scheduler "
+                           "listens there: is it running, on that port?)")
+    assert not (tmp_path / "r").exists()
+
+
+def test_a_dask_address_whose_connect_is_not_answered_still_waits_its_timeout(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    def unanswered(address: tuple[str, int], timeout: float) -> socket.socket:
+        raise TimeoutError("timed out")
+
+    monkeypatch.setattr("replay.experiment.runner.socket.create_connection", unanswered)
+    with pytest.raises(ExperimentError, match=r"within 1 s: no answer to the connection"):
+        DaskRunner("tcp://192.0.2.1:8786", timeout_s=1.0)
+
+
+def test_an_unwritable_report_folder_is_refused_before_the_scheduler_is_asked(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    def no_runner(*_: object) -> None:
+        raise AssertionError("the runner was made before --out was checked")
+
+    monkeypatch.setattr("replay.experiment.cli.make_runner", no_runner)
+    blocker = tmp_path / "file"
+    blocker.write_text("not a folder")
+    code = fourphase(["experiment", "thesis", "--quick", "--dask", "tcp://127.0.0.1:8786",
+                      "--out", str(blocker / "r")])
+    err = capsys.readouterr().err
+    assert code == 2 and err.strip() == (
+        f"fourphase experiment thesis: cannot write the report to --out {blocker / 'r'}: "
+        f"{blocker} is a file, not a folder")
+
+
 def test_an_unwritable_report_folder_is_refused(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
