@@ -103,6 +103,9 @@ def _unwritable(path: Path, exc: OSError) -> ExperimentError:
 def _check_out(path: Path) -> None:
     """Refuse an ``--out`` that cannot hold the report, creating nothing (so that the
     scheduler can be reached first and a refusal leaves no folder behind)."""
+    if path.exists() and not path.is_dir():
+        raise ExperimentError(f"--out {path} is a file, not a folder: give a folder for the "
+                              "report (it is made if missing)")
     folder = path
     while not folder.exists() and folder != folder.parent:
         folder = folder.parent

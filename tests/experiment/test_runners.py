@@ -248,6 +248,19 @@ def test_an_unwritable_report_folder_is_refused_before_the_scheduler_is_asked(
         f"{blocker} is a file, not a folder")
 
 
+def test_an_existing_file_as_the_report_folder_is_said_to_be_a_file(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    readme = tmp_path / "README.md"
+    readme.write_text("precious")
+    code = fourphase(["experiment", "thesis", "--quick", "--out", str(readme)])
+    err = capsys.readouterr().err
+    assert code == 2 and err.strip() == (
+        f"fourphase experiment thesis: --out {readme} is a file, not a folder: give a folder "
+        "for the report (it is made if missing)")
+    assert readme.read_text() == "precious"
+
+
 def test_an_unwritable_report_folder_is_refused(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
