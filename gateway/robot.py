@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from gateway.exceptions import RobotDescriptionError
+from gateway.limits import SEED_MAX, wci_problem, wci_range_ms
 
 __all__ = [
     "LEGAL_PSS",
@@ -201,6 +202,15 @@ class RobotDescription:
     inputs: InputsDescription
     legs: tuple[LegDescription, ...]  #: LF, RF, LB, RB
     source: Mapping[str, Any] = field(repr=False, compare=False)  #: the validated mapping
+
+    @property
+    def wci_range_ms(self) -> tuple[int, int]:
+        """The walking cycle intervals this robot's controller can keep (:func:`wci_range_ms`)."""
+        return wci_range_ms(self.tick_hz)
+
+    def wci_problem(self, ms: int) -> str | None:
+        """Why ``ms`` cannot be this robot's walking cycle interval, or None."""
+        return wci_problem(ms, self.tick_hz)
 
     def ticks(self, ms: int | float) -> int:
         """A duration in ms quantised to whole ticks at ``tick_hz`` (at least 1)."""
@@ -402,16 +412,18 @@ def parse_robot(data: Mapping[str, Any]) -> RobotDescription:
     )
     t.done()
 
+    wci_lo, wci_hi = wci_range_ms(tick_hz)
     t = top.table("cpp")
     cpp = CppDescription(
-        wci_ms=t.get_int("wci_ms", 1, 60_000), initial_pss=t.get_str("initial_pss", LEGAL_PSS)
+        wci_ms=t.get_int("wci_ms", wci_lo, wci_hi),
+        initial_pss=t.get_str("initial_pss", LEGAL_PSS),
     )
     t.done()
 
     t = top.table("learner")
     learner = LearnerDescription(
         enabled=t.get_bool("enabled"),
-        seed=t.get_int("seed", 0, 2**63 - 1),
+        seed=t.get_int("seed", 0, SEED_MAX),
         alpha=t.get_float("alpha", 0.0, 1.0),
         gamma=t.get_float("gamma", 0.0, 1.0),
         epsilon=t.get_float("epsilon", 0.0, 1.0),
@@ -426,10 +438,17 @@ def parse_robot(data: Mapping[str, Any]) -> RobotDescription:
         iw_quality=t.get_float("iw_quality", 0.0, 1.0),
     )
     t.done()
-    if learner.action_ms(learner.n_actions - 1) > 60_000:
+    if learner.action_ms(learner.n_actions - 1) > wci_hi:
         raise RobotDescriptionError(
-            "learner: the largest action wci_base_ms + n_actions * wci_step_ms exceeds 60000 ms",
+            f"learner: the largest action wci_base_ms + n_actions * wci_step_ms exceeds "
+            f"{wci_hi} ms",
             "learner.n_actions",
+        )
+    if learner.action_ms(0) < wci_lo:
+        raise RobotDescriptionError(
+            f"learner: the smallest action wci_base_ms + wci_step_ms is shorter than one "
+            f"control tick ({wci_lo} ms at tick_hz {tick_hz})",
+            "learner.wci_base_ms",
         )
 
     di_bits = _Unique("digital-input bit")

@@ -25,6 +25,7 @@ import time
 from typing import Any
 
 from firmware_proto.messages import DeviceState, State, StateFlags
+from gateway.cli_run import seed_arg
 from gateway.controller import StepResult
 from gateway.exceptions import GatewayError
 from gateway.robot import load_robot
@@ -54,9 +55,11 @@ def register(subparsers: Any) -> None:
                    help="robot seconds to walk (default 60; with --learn: 2000 learning steps)")
     mode = p.add_mutually_exclusive_group()
     mode.add_argument("--wci", type=_wci, default=None, metavar="MS",
-                      help="fixed walking cycle interval in ms (default: the robot's, 500)")
+                      help="fixed walking cycle interval in ms, within one control tick (5 ms) "
+                           "..60000 (default: the robot's, 500)")
     mode.add_argument("--learn", action="store_true", help="let the Sarsa learner pick the WCI")
-    p.add_argument("--seed", type=int, default=0, help="seed of the model and the learner")
+    p.add_argument("--seed", type=seed_arg, default=0,
+                   help="seed of the model and the learner (an integer >= 0; default 0)")
     p.add_argument("--trace-lambda", type=float, default=None, metavar="L",
                    help="learn by Sarsa(lambda) with this trace decay, 0..1 (implies --learn)")
     p.add_argument("--refine", action="store_true",
@@ -80,13 +83,11 @@ def _duration(text: str) -> float:
 
 
 def _wci(text: str) -> int:
+    """``--wci``: an integer here; its range is the robot's (``main`` checks it)."""
     try:
-        v = int(text)
+        return int(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
-    if not 1 <= v <= 10_000:
-        raise argparse.ArgumentTypeError(f"must be within 1..10000 ms, got {v}")
-    return v
 
 
 class _Stopped(Exception):
@@ -147,6 +148,8 @@ def main(args: argparse.Namespace) -> int:
         if learner:
             robot = robot.replace(learner=learner)
         terrain = parse_terrain(args.terrain, args.seed)
+        if args.wci is not None and (problem := robot.wci_problem(args.wci)) is not None:
+            raise HilError(f"--wci {args.wci}: {problem}")
     except (HilError, GatewayError) as exc:
         print(f"fourphase sim: {exc}", file=sys.stderr)
         return 2
