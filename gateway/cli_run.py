@@ -101,7 +101,7 @@ def _nonneg_float(text: str) -> float:
     return v
 
 
-def _integer(text: str) -> int:
+def integer_arg(text: str) -> int:
     """An integer whose range depends on the robot description (checked once it is read)."""
     try:
         return int(text)
@@ -179,7 +179,7 @@ def register(sub: Any) -> None:
                    help="no operator console even in a terminal (print progress lines)")
     p.add_argument("--log", default="auto",
                    help="MCAP session file (default sessions/session-<time>.mcap; 'none' = off)")
-    p.add_argument("--wci", type=_integer, default=None,
+    p.add_argument("--wci", type=integer_arg, default=None,
                    help="walking cycle interval, ms, within one control tick of the robot "
                         "(5 ms at 200 Hz)..60000 (not with --learn)")
     p.add_argument("--learn", action="store_true", help="let the Sarsa learner choose the WCI")

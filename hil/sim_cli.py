@@ -25,7 +25,7 @@ import time
 from typing import Any
 
 from firmware_proto.messages import DeviceState, State, StateFlags
-from gateway.cli_run import seed_arg
+from gateway.cli_run import integer_arg, seed_arg
 from gateway.controller import StepResult
 from gateway.exceptions import GatewayError
 from gateway.robot import load_robot
@@ -54,7 +54,7 @@ def register(subparsers: Any) -> None:
     p.add_argument("--duration", type=_duration, default=None, metavar="S",
                    help="robot seconds to walk (default 60; with --learn: 2000 learning steps)")
     mode = p.add_mutually_exclusive_group()
-    mode.add_argument("--wci", type=_wci, default=None, metavar="MS",
+    mode.add_argument("--wci", type=integer_arg, default=None, metavar="MS",
                       help="fixed walking cycle interval in ms, within one control tick (5 ms) "
                            "..60000 (default: the robot's, 500)")
     mode.add_argument("--learn", action="store_true", help="let the Sarsa learner pick the WCI")
@@ -80,14 +80,6 @@ def _duration(text: str) -> float:
     if not (math.isfinite(v) and 0 < v <= 24 * 3600):
         raise argparse.ArgumentTypeError(f"must be within (0, 86400] seconds, got {text}")
     return v
-
-
-def _wci(text: str) -> int:
-    """``--wci``: an integer here; its range is the robot's (``main`` checks it)."""
-    try:
-        return int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
 
 
 class _Stopped(Exception):

@@ -70,12 +70,17 @@ def test_a_stable_link_follows_the_device_across_a_restart(tmp_path: Path) -> No
         second.close()
 
 
+def serve_linked_at(link: Path, duration: str = "5") -> subprocess.CompletedProcess[str]:
+    """``fourphase device serve --link LINK`` for up to ``duration`` s, output captured."""
+    return subprocess.run(
+        [sys.executable, "-m", "gateway.cli", "device", "serve", "--plant", "held",
+         "--duration", duration, "--link", str(link)],
+        capture_output=True, text=True, timeout=30)
+
+
 def test_serve_names_the_link_it_could_not_make_and_exits_2(tmp_path: Path) -> None:
     bad = tmp_path / "no-such-folder" / "robot"
-    proc = subprocess.run(
-        [sys.executable, "-m", "gateway.cli", "device", "serve", "--plant", "held",
-         "--duration", "5", "--link", str(bad)],
-        capture_output=True, text=True, timeout=30)
+    proc = serve_linked_at(bad)
     assert proc.returncode == 2
     assert proc.stderr.strip() == (f"fourphase device serve: cannot make {bad} point at the "
                                    f"pty: its folder {bad.parent} does not exist")
@@ -86,10 +91,7 @@ def test_serve_names_a_file_in_the_way_of_the_links_folder_not_its_temporary_nam
 ) -> None:
     (tmp_path / "notes").write_text("a file")
     bad = tmp_path / "notes" / "robot"
-    proc = subprocess.run(
-        [sys.executable, "-m", "gateway.cli", "device", "serve", "--plant", "held",
-         "--duration", "5", "--link", str(bad)],
-        capture_output=True, text=True, timeout=30)
+    proc = serve_linked_at(bad)
     assert proc.returncode == 2
     assert proc.stderr.strip() == (f"fourphase device serve: cannot make {bad} point at the "
                                    f"pty: {bad.parent} is not a folder")
@@ -100,10 +102,7 @@ def test_serve_never_replaces_a_file_that_is_not_a_symlink_with_its_link(
 ) -> None:
     notes = tmp_path / "robot.toml"
     notes.write_text("precious")
-    proc = subprocess.run(
-        [sys.executable, "-m", "gateway.cli", "device", "serve", "--plant", "held",
-         "--duration", "1", "--link", str(notes)],
-        capture_output=True, text=True, timeout=30)
+    proc = serve_linked_at(notes, "1")
     assert proc.returncode == 2, proc.stdout + proc.stderr
     assert f"cannot make {notes} point at the pty" in proc.stderr
     assert "not a symlink" in proc.stderr and "Traceback" not in proc.stderr

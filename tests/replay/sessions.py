@@ -93,3 +93,8 @@ def edit_json(topic: str, index: int, change: Callable[[dict[str, Any]], None]) 
         return data
 
     return t
+
+
+def without(topic: str) -> Transform:
+    """A :func:`rewrite` transform that leaves every message of ``topic`` out."""
+    return lambda t, i, data: None if t == topic else data

@@ -12,7 +12,7 @@ from gateway.recorder import SessionRecorder
 from replay.exceptions import SessionContentError, SessionFileError
 from replay.reader import MCAP_MAGIC, load_session
 
-from .sessions import RUN, chunks, damage, edit_json, rewrite
+from .sessions import RUN, chunks, damage, edit_json, rewrite, without
 
 
 def replay(path: Path, capsys: pytest.CaptureFixture[str], *extra: str) -> tuple[int, str]:
@@ -69,7 +69,7 @@ def test_an_mcap_file_of_another_profile_is_refused(tmp_path: Path) -> None:
 def test_a_session_without_state_names_what_it_holds(tmp_path: Path,
                                                      capsys: pytest.CaptureFixture[str]) -> None:
     bad = rewrite(RUN, tmp_path / "nostate.mcap",
-                  lambda topic, i, data: None if topic == "/state" else data)
+                  without("/state"))
     code, text = replay(bad, capsys)
     assert code == 2 and "holds no /state channel" in text and "/cmd" in text
 
@@ -165,7 +165,7 @@ def test_a_command_message_of_bad_json_stops_the_replay_there_and_says_so(
 def test_a_run_session_without_link_tx_says_its_states_cannot_be_checked_not_that_they_differ(
         tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     bad = rewrite(RUN, tmp_path / "notx.mcap",
-                  lambda topic, i, data: None if topic == "/link/tx" else data)
+                  without("/link/tx"))
     code, text = replay(bad, capsys)
     assert code == 0, text
     assert "input divergence" not in text
@@ -175,7 +175,7 @@ def test_a_run_session_without_link_tx_says_its_states_cannot_be_checked_not_tha
 def test_a_session_without_events_does_not_call_its_link_tx_missing(
         tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     bad = rewrite(RUN, tmp_path / "noev.mcap",
-                  lambda topic, i, data: None if topic == "/events" else data)
+                  without("/events"))
     code, text = replay(bad, capsys)
     assert code == 0, text
     assert "no segment events" in text and "no raw bytes recorded (/link/tx)" not in text
@@ -184,7 +184,7 @@ def test_a_session_without_events_does_not_call_its_link_tx_missing(
 def test_a_run_session_without_cmd_compares_the_rest_and_is_not_an_input_divergence(
         tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     bad = rewrite(RUN, tmp_path / "nocmd.mcap",
-                  lambda topic, i, data: None if topic == "/cmd" else data)
+                  without("/cmd"))
     code, text = replay(bad, capsys)
     assert code == 0, text
     assert "no /cmd recorded: the" in text and "CMDs on /link/tx are not compared" in text
@@ -263,7 +263,7 @@ def test_the_verdict_names_only_the_outputs_it_compared(
     code, text = replay(RUN, capsys)
     assert code == 0 and "decisions, commands and observations reproduced" in text, text
     bad = rewrite(RUN, tmp_path / "nocmd.mcap",
-                  lambda topic, i, data: None if topic == "/cmd" else data)
+                  without("/cmd"))
     code, text = replay(bad, capsys)
     assert code == 0, text
     assert "verdict: bit-exact" in text and "decisions and observations reproduced" in text
