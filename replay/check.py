@@ -31,7 +31,8 @@ from replay.strategies import perturbed
 from replay.trace import Trace, trace_from_session
 from replay.writer import write_run
 
-__all__ = ["Failure", "Recheck", "Verdict", "check_trace", "iter_check", "recheck_session"]
+__all__ = ["Failure", "Recheck", "Verdict", "check_trace", "iter_check", "recheck_session",
+           "session_trace"]
 
 
 @dataclass
@@ -207,3 +208,31 @@ def recheck_session(session: Session, system: System | None = None) -> Recheck:
         raise CheckError(f"{session.path}: {exc.args[0]}") from None
     trace, _ = trace_from_session(session, keep_after_stop=True)
     return Recheck(name, sysm.name, prop(run_trace(trace, sysm)))
+
+
+def session_trace(path: str | Path) -> tuple[Trace, str | None]:
+    """The trace ``fourphase check`` perturbs for the session file at ``path``, and a note
+    when it is not the whole session.
+
+    A damaged session (a chunk inside it unreadable, :attr:`Session.gaps`) is checked up to
+    its first gap, as the replay re-runs it: across missing inputs the controller's state is
+    unknown, and a gap read as if nothing were missing would be a link loss that never
+    happened.
+
+    Raises
+    ------
+    ReplayError
+        The file cannot be used at all.
+    """
+    from replay.reader import load_session
+
+    session = load_session(path)
+    note = None
+    if session.damaged:
+        gap, whole = session.gaps[0], len(session.raw.get("/state", []))
+        session = session.before_gap()
+        kept = len(session.raw.get("/state", []))
+        note = (f"{path}: damaged ({gap.describe()}): checked up to its first gap, {kept} of "
+                f"{whole} /state messages")
+    trace, _ = trace_from_session(session)
+    return trace, note

@@ -25,14 +25,12 @@ from pathlib import Path
 from types import FrameType, TracebackType
 from typing import Any
 
-from replay.check import Verdict, iter_check, write_failure
+from replay.check import Verdict, iter_check, session_trace, write_failure
 from replay.divergence import EXIT_BAD_FILE
 from replay.engine import REAL
 from replay.exceptions import ReplayError
 from replay.faults import system_named
 from replay.properties import PROPERTIES, by_name
-from replay.reader import load_session
-from replay.trace import trace_from_session
 
 __all__ = ["main", "register", "session_files"]
 
@@ -131,11 +129,13 @@ def main(args: argparse.Namespace) -> int:
     unusable: list[str] = []
     for f in files:
         try:
-            trace, _ = trace_from_session(load_session(f))
+            trace, note = session_trace(f)
         except ReplayError as exc:
             _err(str(exc))
             unusable.append(str(f))
             continue
+        if note is not None:
+            print(f"note: {note}", file=sys.stderr)
         if not trace.batches:
             _err(f"{f}: no STATE batch to perturb")
             unusable.append(str(f))

@@ -90,14 +90,18 @@ class SessionFile(pytest.File):
         """The session's trace, read once; ``None`` if the file cannot be used
         (:attr:`unusable` says why)."""
         if self._trace is None and self.unusable is None:
+            import warnings
+
+            from replay.check import session_trace
             from replay.exceptions import ReplayError
-            from replay.reader import load_session
-            from replay.trace import trace_from_session
 
             try:
-                self._trace, _ = trace_from_session(load_session(self.path))
+                self._trace, note = session_trace(self.path)
             except ReplayError as exc:
                 self.unusable = str(exc)
+            else:
+                if note is not None:
+                    warnings.warn(note, pytest.PytestWarning, stacklevel=1)
         return self._trace
 
 

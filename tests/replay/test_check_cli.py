@@ -156,3 +156,27 @@ def test_a_progress_bar_that_is_not_on_a_terminal_does_not_flood_the_log(tmp_pat
     assert out.returncode == 0, out.stderr
     assert out.stderr.count("check:") <= 3, out.stderr  # the start and the end
     assert "80/80" in out.stderr
+
+
+def test_a_damaged_session_is_checked_up_to_its_first_gap_and_says_so(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from replay.check import session_trace
+
+    from .sessions import chunks, damage
+
+    bad = tmp_path / "damaged.mcap"
+    damage(RUN, bad, [len(chunks(RUN)) // 2])
+    whole, note = session_trace(RUN)
+    assert note is None
+    part, note = session_trace(bad)
+    before = load_session(bad).gaps[0].before["/state"]
+    assert note is not None and "checked up to its first gap" in note
+    assert f"{before} of {load_session(bad).count('/state')} /state messages" in note
+    # the trace ends where the gap begins: no link loss that never happened
+    assert 0 < len(part.batches) < len(whole.batches)
+    assert part.batches == whole.batches[:len(part.batches)]
+    code = fourphase(["check", str(bad), "--examples", "2", "--property",
+                      "valve_modes_and_duties", "--out", str(tmp_path / "f"), "--no-progress"])
+    text = capsys.readouterr()
+    assert code == 0, text.out + text.err
+    assert "damaged" in text.err and "checked up to its first gap" in text.err

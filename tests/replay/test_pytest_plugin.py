@@ -102,3 +102,16 @@ def test_a_bad_option_is_a_usage_error_in_one_line(tmp_path: Path, option: tuple
     assert out.returncode == 4, out.stdout + out.stderr  # pytest's usage error
     assert says in out.stderr and "Traceback" not in out.stdout + out.stderr
     assert "passed" not in out.stdout
+
+
+def test_a_damaged_session_is_checked_up_to_its_gap_with_a_warning(tmp_path: Path) -> None:
+    from .sessions import RUN, chunks, damage
+
+    sessions = tmp_path / "sessions"
+    sessions.mkdir()
+    damage(RUN, sessions / "damaged.mcap", [len(chunks(RUN)) // 2])
+    out = pytest_run(tmp_path, "--fourphase-sessions", str(sessions),
+                     "--fourphase-examples", "2", "-k", "valve_modes")
+    text = out.stdout + out.stderr
+    assert out.returncode == 0, text
+    assert "1 passed" in text and "checked up to its first gap" in text
