@@ -50,7 +50,33 @@ def register(sub: Any) -> None:
     p.add_argument("--jobs", type=int, choices=(0, 1, 2), default=0,
                    help="2: check the inputs against the wire in a second process while this "
                         "one re-runs; 1: one process; 0 (default): 2 if a core is free")
+    p.add_argument("--no-progress", action="store_true",
+                   help="no progress bar (it shows on a terminal for sessions of more than "
+                        f"{PROGRESS_FROM} batches)")
     p.set_defaults(func=main)
+
+
+#: batches from which a re-run shows its progress on a terminal (100 s at 200 Hz)
+PROGRESS_FROM = 20_000
+
+
+class _Progress:
+    """A tqdm bar for the re-run, made at its first call (on a terminal only)."""
+
+    def __init__(self) -> None:
+        self.bar: Any = None
+
+    def __call__(self, done: int, total: int) -> None:
+        if self.bar is None:
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=total, unit="batch", desc="re-run", file=sys.stderr,
+                            dynamic_ncols=True, leave=False, disable=None)
+        self.bar.update(done - self.bar.n)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
 
 
 def _err(text: str) -> None:
@@ -102,8 +128,15 @@ def _main(args: argparse.Namespace, session: Session) -> int:
             print(f"  written by fourphase check: property "
                   f"{session.metadata['check'].get('property')} failed for system {system.name}"
                   f" ({system.description}); re-run with that system")
-        _, rep = replay_file(args.file, jobs=args.jobs or auto_jobs(), session=session,
-                             system=system)
+        show = (not args.no_progress and sys.stderr.isatty()
+                and session.count("/state") > PROGRESS_FROM)
+        bar = _Progress() if show else None
+        try:
+            _, rep = replay_file(args.file, jobs=args.jobs or auto_jobs(), session=session,
+                                 system=system, progress=bar)
+        finally:
+            if bar is not None:
+                bar.close()
         code = _report(rep, n_state, n_cmd)
         if code == EXIT_OK and _is_check_session(session):
             code = _recheck(session, rep)

@@ -22,6 +22,7 @@ import contextlib
 import gc
 import json
 import multiprocessing
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from multiprocessing.connection import Connection
 from pathlib import Path
@@ -84,6 +85,10 @@ class ReplayReport:
         self.counts[d.kind] += 1
         if d.kind not in self.divergences:
             self.divergences[d.kind] = d
+
+
+#: batches between two progress calls of :func:`rerun` (a power of two)
+PROGRESS_EVERY = 4096
 
 
 def _seq_of(data: bytes) -> int | None:
@@ -154,10 +159,13 @@ class _Outputs:
 def rerun(session: Session, *, strict: bool = False, system: System = REAL,
           config: RunConfig | None = None, trace: Trace | None = None,
           recorded: list[RecordedBatch] | None = None, keep_run: bool = False,
-          all_divergences: bool = False) -> ReplayReport:
+          all_divergences: bool = False,
+          progress: Callable[[int, int], None] | None = None) -> ReplayReport:
     """Re-run ``session`` and compare every output; inputs are checked by :func:`replay_file`.
 
-    With ``strict`` the first divergence raises :class:`ReplayMismatchError`.  A message
+    ``progress(done, total)`` is called every :data:`PROGRESS_EVERY` batches and at the end
+    (batches re-run, batches in all).  With ``strict`` the first divergence raises
+    :class:`ReplayMismatchError`.  A message
     that cannot be used stops the re-run where it is (:attr:`ReplayReport.unusable`).
     A damaged session is re-run up to its first gap, as a truncated one (the controller's
     state after missing inputs is unknown); a note says what was left out.
@@ -196,8 +204,11 @@ def rerun(session: Session, *, strict: bool = False, system: System = REAL,
     def wanted(kind: str) -> bool:
         return all_divergences or kind not in seen
 
+    n_batches = len(recorded)
     try:
         for step in iter_run(trace, system, run=run):
+            if progress is not None and not step.index & (PROGRESS_EVERY - 1):
+                progress(step.index, n_batches)
             rb = recorded[step.index]
             d = step.decision
             b = step.batch
@@ -271,6 +282,8 @@ def rerun(session: Session, *, strict: bool = False, system: System = REAL,
                        f"{type(exc).__name__}: {exc}", run.last_rx_ns or 0))
     rep.steps = k
     rep.batches = len(recorded)
+    if progress is not None:
+        progress(n_batches, n_batches)
     if keep_run:
         run.steps = []
         rep.run = run
@@ -351,8 +364,11 @@ def _verify_to(session: Session, conn: Connection) -> None:
 
 def replay_file(path: str | Path, *, jobs: int = 2, session: Session | None = None,
                 system: System = REAL, keep_run: bool = False,
-                all_divergences: bool = False) -> tuple[Session, ReplayReport]:
-    """Load ``path``, verify its inputs against the wire and re-run it.
+                all_divergences: bool = False,
+                progress: Callable[[int, int], None] | None = None
+                ) -> tuple[Session, ReplayReport]:
+    """Load ``path``, verify its inputs against the wire and re-run it (``progress`` as for
+    :func:`rerun`).
 
     With ``jobs`` 2 the wire check runs in a second process while this one re-runs: a
     bare process forked once the session is loaded (it checks the very session, read
@@ -374,7 +390,7 @@ def replay_file(path: str | Path, *, jobs: int = 2, session: Session | None = No
             proc.start()
             conn.close()  # (the child's end)
         rep = rerun(session, system=system, keep_run=keep_run,
-                    all_divergences=all_divergences)
+                    all_divergences=all_divergences, progress=progress)
         got: WireReport | str = "no answer"
         if answer is not None:
             with contextlib.suppress(EOFError):  # (the child died: checked here instead)
