@@ -292,7 +292,9 @@ class GatewayRunner:
                 except _LinkDown as exc:
                     if cfg.reconnect_s <= 0:
                         raise LinkLostError(f"{self.link.url}: {exc}; link lost") from None
-                    self._reconnect(str(exc))
+                    stop = self._reconnect(str(exc))
+                    if stop is not None:
+                        return stop
                     if cfg.rearm == "auto":
                         self._arm("re-armed automatically after reconnecting (--rearm auto)")
                     elif not cfg.operator:
@@ -368,8 +370,9 @@ class GatewayRunner:
         self._record_side_frames()
         self._event(text, kind="armed")
 
-    def _reconnect(self, why: str) -> None:
-        """Reopen the link with bounded backoff until a device answers, or give up."""
+    def _reconnect(self, why: str) -> str | None:
+        """Reopen the link with bounded backoff until a device answers, or give up; the
+        stop reason if the operator quits or e-stops meanwhile."""
         cfg = self.config
         lost_at = time.monotonic()
         self._event(f"link lost: {why}", "error", "link_lost",
@@ -408,7 +411,7 @@ class GatewayRunner:
                     self._event(f"link back after {took:.2f} s ({attempts} attempts): "
                                 "device CONFIGURED, held SAFE until re-armed", "warning",
                                 "reconnected", after_s=round(took, 3), attempts=attempts)
-                    return
+                    return None
             if time.monotonic() - lost_at + delay > cfg.reconnect_s:
                 raise ReconnectGaveUpError(
                     f"{self.link.url}: link lost ({why}) and not back after "
@@ -419,7 +422,7 @@ class GatewayRunner:
                 if self.operator is not None:
                     stop = self._console(time.monotonic())
                     if stop is not None:
-                        raise _Held(f"{stop} while reconnecting")
+                        return f"{stop} while reconnecting"
             delay = min(delay * 2, longest)
 
     def _drop_link(self) -> None:
@@ -457,7 +460,11 @@ class GatewayRunner:
         if name == "estop":
             self._estop_requested = True
             return "e-stop by the operator"
-        if name in ("arm", "rearm"):
+        if name in ("arm", "rearm") and self._link_state != "up":
+            self._event(f"{name} refused: the link is down; re-arm once it is back",
+                        "warning", "arm_refused")
+            self._tell(f"{name}: not while the link is down (re-arm once it is back)")
+        elif name in ("arm", "rearm"):
             self._arm(f"{name}ed by the operator")
             self._held = None
         elif name == "walk":

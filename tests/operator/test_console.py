@@ -146,6 +146,33 @@ def test_after_the_device_restarts_it_is_held_safe_until_the_operator_re_arms(
 
 
 @realtime
+def test_while_the_link_is_reconnecting_re_arm_is_refused_and_space_still_e_stops(
+    pty_bench: Callable[[HeldPlant], PtyBench],
+) -> None:
+    plant = HeldPlant()
+    bench = pty_bench(plant)
+    session = Session(bench.url, Controller(load_robot()), RunnerConfig(
+        duration_s=None, operator=True, reconnect_s=10.0, link_loss_s=0.3, **NO_DEGRADE))
+    app = RunConsole(session.console_end)
+
+    async def drive() -> None:
+        async with app.run_test():
+            await until(lambda: moving(plant), what="walking (armed at start)")
+            await asyncio.to_thread(bench.device.close)  # unplugged, not back yet
+            await until(lambda: app.status.get("link") == "reconnecting", 5.0, "reconnecting")
+            await press(app, "r")
+            await asyncio.sleep(0.3)
+            assert session.thread.is_alive(), "a re-arm too early does not end the session"
+            await press(app, "space")
+            await until(lambda: app.summary is not None, what="the end of the session")
+
+    asyncio.run(drive())
+    summary = session.join()
+    assert (summary.outcome, summary.exit_code) == ("estop", 5), summary.stop_reason
+    assert summary.stop_reason == "e-stop by the operator while reconnecting"
+
+
+@realtime
 def test_io_drives_the_chosen_valve_only_while_its_key_is_held_and_replays(
     pty_bench: Callable[[StandPlant], PtyBench], tmp_path: Path,
 ) -> None:
