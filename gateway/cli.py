@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import errno
 import os
 import sys
 from collections.abc import Callable, Sequence
@@ -21,12 +22,13 @@ Register = Callable[[Any], None]
 
 
 class QuietWhenGone:
-    """stdout that falls silent when its reader goes away (``fourphase run | head``).
+    """stdout that falls silent when its reader goes away (``fourphase run | head``, or the
+    terminal window closed: a hung-up terminal fails every write with EIO).
 
     What a command prints is for a person; the session log has it all.  A closed pipe must
-    not end a session, let alone as an internal error that e-stops the robot: the first
-    write that finds the reader gone points stdout at ``/dev/null`` and the command goes
-    on to its normal end.
+    not end a session, let alone as an internal error that e-stops the robot, nor turn its
+    exit code into a traceback's: the first write that finds the reader gone points stdout
+    at ``/dev/null`` and the command goes on to its normal end.
     """
 
     def __init__(self, stream: TextIO) -> None:
@@ -37,16 +39,21 @@ class QuietWhenGone:
         if not self.gone:
             try:
                 self._stream.write(text)
-            except BrokenPipeError:
-                self._silence()
+            except OSError as exc:
+                self._gone_or_raise(exc)
         return len(text)
 
     def flush(self) -> None:
         if not self.gone:
             try:
                 self._stream.flush()
-            except BrokenPipeError:
-                self._silence()
+            except OSError as exc:
+                self._gone_or_raise(exc)
+
+    def _gone_or_raise(self, exc: OSError) -> None:
+        if exc.errno not in (errno.EPIPE, errno.EIO):
+            raise exc
+        self._silence()
 
     def _silence(self) -> None:
         self.gone = True
@@ -82,7 +89,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if func is None:
         parser.print_help()
         return 2
-    out = sys.stdout if sys.stdout.isatty() else QuietWhenGone(sys.stdout)
+    out = QuietWhenGone(sys.stdout)
     try:
         with contextlib.redirect_stdout(out):
             return int(func(args))

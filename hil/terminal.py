@@ -23,22 +23,40 @@ __all__ = ["Terminal"]
 ANSI = re.compile(r"\x1b\[[0-9;?<>=]*[a-zA-Z~]|\x1b[()][0-9A-B]|\x1b[>=]")
 
 
+def _take_as_controlling_terminal() -> None:
+    fcntl.ioctl(0, termios.TIOCSCTTY, 0)
+
+
 class Terminal:
-    """``argv`` started on a new pty of ``rows`` x ``cols``, in its own session."""
+    """``argv`` started on a new pty of ``rows`` x ``cols``, in its own session; with
+    ``controlling``, the pty is that session's controlling terminal (as a terminal
+    window's is: its hang-up sends SIGHUP)."""
 
     def __init__(self, argv: list[str], cwd: str | Path, *, rows: int = 45,
-                 cols: int = 130) -> None:
+                 cols: int = 130, controlling: bool = False) -> None:
         self.master, slave = os.openpty()
         fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", rows, cols, 0, 0))
         env = dict(os.environ, TERM="xterm-256color", COLUMNS=str(cols), LINES=str(rows))
-        self.proc = subprocess.Popen(argv, stdin=slave, stdout=slave, stderr=slave, env=env,
-                                     cwd=cwd, start_new_session=True)
+        self.proc = subprocess.Popen(
+            argv, stdin=slave, stdout=slave, stderr=slave, env=env, cwd=cwd,
+            start_new_session=True,
+            preexec_fn=_take_as_controlling_terminal if controlling else None)
         os.close(slave)
         self.out = bytearray()
+        self.closed = False  #: the master was closed (:meth:`hang_up`)
+
+    def hang_up(self) -> None:
+        """Close the terminal (its window, the connection to it): the pty's master goes."""
+        if not self.closed:
+            self.closed = True
+            os.close(self.master)
 
     def pump(self, seconds: float) -> None:
         """Read what the program draws for ``seconds``."""
         end = time.monotonic() + seconds
+        if self.closed:
+            time.sleep(seconds)
+            return
         while True:
             left = end - time.monotonic()
             ready, _, _ = select.select([self.master], [], [], max(0.0, min(0.02, left)))
@@ -74,5 +92,5 @@ class Terminal:
             self.pump(0.05)
         self.pump(0.2)
         code = self.proc.wait(5)
-        os.close(self.master)
+        self.hang_up()
         return code

@@ -14,6 +14,8 @@ extend or c to contract it (released, it returns to its safe mode).
 
 from __future__ import annotations
 
+import os
+import select
 import time
 from typing import Any, ClassVar
 
@@ -46,6 +48,17 @@ def _stroke(raw: int, cal: list[int] | None) -> str:
         return "-"
     s = 100.0 * (raw - cal[0]) / (cal[1] - cal[0]) + 0.0  # (+ 0.0: no "-0.0")
     return f"{s:5.1f} %" + (" !" if s < -2 or s > 102 else "")
+
+
+def terminal_gone(fd: int) -> bool:
+    """True once the terminal on ``fd`` hung up (its window closed, the master of its pty
+    gone): no key can come any more, the e-stop included."""
+    poller = select.poll()
+    poller.register(fd, 0)  # POLLHUP, POLLERR and POLLNVAL are always reported
+    try:
+        return bool(poller.poll(0))
+    except OSError:
+        return True
 
 
 def _flags(v: int) -> str:
@@ -81,6 +94,7 @@ class ConsoleApp(App[None]):
         self.channel = 0
         self.duty = 50
         self.sent: list[dict[str, Any]] = []  #: every key message sent (for tests)
+        self._tty: int | None = None  #: the terminal the keys come from, watched for a hang-up
 
     # ------------------------------------------------------------------ layout
     def compose(self) -> ComposeResult:
@@ -96,6 +110,7 @@ class ConsoleApp(App[None]):
 
     def on_mount(self) -> None:
         self.title = f"fourphase {self.mode}"
+        self._tty = 0 if not self.is_headless and os.isatty(0) else None
         self.set_interval(0.05, self._poll)
         self._render()
 
@@ -128,6 +143,9 @@ class ConsoleApp(App[None]):
 
     # ------------------------------------------------------------------ the session
     def _poll(self) -> None:
+        if self._tty is not None and terminal_gone(self._tty):
+            self.exit()  # the session sees its console go away and stops safely
+            return
         changed = False
         for msg in self.endpoint.receive(0):
             kind = msg.get("type")

@@ -76,3 +76,45 @@ def test_io_without_a_terminal_is_refused(tmp_path: Path) -> None:
     proc = subprocess.run([*FOURPHASE, "io", "--port", "hilsim://stand"], capture_output=True,
                           text=True, timeout=30, check=False, stdin=subprocess.DEVNULL)
     assert proc.returncode == 2 and "needs a terminal" in proc.stderr
+
+
+def _ended_in_the_safe_stop(log: Path) -> dict[str, object]:
+    from replay.reader import load_session
+
+    summary: dict[str, object] = load_session(log).topic("/summary")[-1][1]
+    assert summary["safe_stop"] == "DISARM acknowledged"
+    return summary
+
+
+@realtime
+def test_a_terminal_window_closed_mid_walk_ends_in_the_safe_stop_with_exit_129(
+    tmp_path: Path,
+) -> None:
+    term = Terminal([*FOURPHASE, "run", "--no-rt", "--duration", "60", "--log", "s.mcap"],
+                    tmp_path, controlling=True)
+    term.wait_for("WALKING")
+    term.hang_up()  # SIGHUP; the summary then finds no terminal to print on
+    code = term.finish()
+    summary = _ended_in_the_safe_stop(tmp_path / "s.mcap")
+    assert summary["stop_reason"] == "stopped by SIGHUP"
+    assert code == 128 + signal.SIGHUP, "the exit code says so, not a traceback's 1"
+
+
+@realtime
+def test_a_terminal_that_goes_away_without_a_hang_up_signal_still_ends_the_session(
+    tmp_path: Path,
+) -> None:
+    term = Terminal([*FOURPHASE, "run", "--no-rt", "--duration", "60", "--log", "s.mcap"],
+                    tmp_path)  # not the controlling terminal: no SIGHUP when it goes
+    term.wait_for("WALKING")
+    term.hang_up()
+    started = time.monotonic()
+    code = term.finish(timeout=10)
+    assert time.monotonic() - started < 10, "the robot does not walk on unwatched"
+    assert code == 1
+    summary = _ended_in_the_safe_stop(tmp_path / "s.mcap")
+    assert summary["stop_reason"] == "the operator's console went away: stopped safely"
+    from replay.rerun import replay_file
+
+    _, report = replay_file(tmp_path / "s.mcap")
+    assert report.exact, report.divergences
