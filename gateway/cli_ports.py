@@ -16,8 +16,9 @@ the gateway does, and sends PING, which a device answers in every state, even wi
 session (spec.md 4): it takes nothing from the device, arms nothing and moves nothing.
 A port that another program holds (a running gateway) is reported as in use and left
 alone.  Opening a real Arduino's port resets the board (DTR), so a probe waits up to
-``--timeout`` for its boot (it boots SAFE).  Probing writes one small frame to each port:
-leave out ``--probe`` where that would confuse another device.
+``--timeout`` for its boot (it boots SAFE), sending PING again every 0.25 s until one is
+answered.  Probing writes these small frames (21 bytes each; 8 to a port that never answers
+within 2 s) to each port: leave out ``--probe`` where that would confuse another device.
 
 Exit code 0, or 2 for a bad option or a port named on the command line that does not exist.
 """

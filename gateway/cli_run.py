@@ -3,7 +3,7 @@
 With ``--port auto`` (the default) the first serial port that looks like the robot's
 Arduino Mega 2560 is used; with none attached, the built-in simulated robot
 (``hilsim://robot``: the Python virtual device with the kinematic stub behind it).
-The session is recorded to MCAP (``--log``, default ``sessions/<time>.mcap``) and a
+The session is recorded to MCAP (``--log``, default ``sessions/session-<time>.mcap``) and a
 summary of what happened is printed.
 
 Every input is checked before anything is opened or created.  Exit codes: 0 the session

@@ -1,12 +1,13 @@
 """``fourphase experiment thesis``: thesis chapter 6 over many seeds, beside the thesis.
 
 ``fourphase experiment thesis [--seeds N] [--out DIR] [--workers K | --dask ADDRESS]
-[--quick] [--fresh] [--no-progress]``
+[--seed-set verification|development] [--quick] [--fresh] [--no-progress]``
 
 Runs :class:`~replay.experiment.plan.Plan` (``--quick``: the short version, in under a
 minute, for CI) on a local process pool (``--workers``, default: every core) or on the
 Dask scheduler at ``ADDRESS``, and writes ``DIR/report.md`` (figures in ``DIR/figures/``)
-and the self-contained ``DIR/report.html``.  Each run is kept in ``DIR/runs/`` the moment it
+and the self-contained ``DIR/report.html`` (every run's figures and digest in
+``DIR/results.json``).  Each run is kept in ``DIR/runs/`` the moment it
 finishes (:mod:`replay.experiment.store`): after a stop, the same command goes on from
 them.  Every bad option is reported in one line, without a traceback, with exit code 2.
 """
