@@ -127,6 +127,11 @@ class ConsoleApp(App[None]):
             self.query_one("#banner", Static).update(Text(
                 "E-STOP sent" if action == "estop" else "stopping safely ...", style="bold red"))
 
+    async def action_quit(self) -> None:
+        """Textual's own quit (Ctrl-Q, the command palette) is the operator's quit: the
+        session takes its safe stop and the console ends with it, not before it."""
+        self.action_key("ctrl+q", "quit")
+
     def action_channel(self, step: int) -> None:
         self.channel = (self.channel + step) % 16
         self._send("left" if step < 0 else "right", "none", channel=self.channel)

@@ -116,6 +116,29 @@ def test_quit_takes_the_safe_stop_and_learning_toggles_and_the_session_replays(
 
 
 @realtime
+def test_ctrl_q_is_the_operators_quit_not_a_console_that_went_away(
+    pty_bench: Callable[[HeldPlant], PtyBench],
+) -> None:
+    bench = pty_bench(HeldPlant())
+    session = Session(bench.url, Controller(load_robot()), CONSOLE)
+    app = RunConsole(session.console_end)
+
+    async def drive() -> None:
+        async with app.run_test():
+            await until(lambda: app.status.get("device") == "CONFIGURED")
+            await press(app, "a")
+            await press(app, "ctrl+q")
+            await until(lambda: app.summary is not None, what="the end of the session")
+
+    asyncio.run(drive())
+    summary = session.join()
+    assert (summary.outcome, summary.exit_code) == ("completed", 0), summary.stop_reason
+    assert summary.stop_reason == "quit by the operator"
+    assert summary.safe_stop == "DISARM acknowledged"
+    assert [m["action"] for m in app.sent] == ["arm", "quit"]
+
+
+@realtime
 def test_after_the_device_restarts_it_is_held_safe_until_the_operator_re_arms(
     pty_bench: Callable[[HeldPlant], PtyBench],
 ) -> None:
