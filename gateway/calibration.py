@@ -59,6 +59,7 @@ class JointResult:
     monotonic: float = 1.0  #: the worse of the two sweeps
     timed_out: list[str] = field(default_factory=list)
     problems: list[str] = field(default_factory=list)
+    checked: bool = False  #: measured to the end and checked (not cut short by a stop)
 
     @property
     def name(self) -> str:
@@ -70,7 +71,8 @@ class JointResult:
 
     @property
     def ok(self) -> bool:
-        return not self.skipped and not self.problems and self.extended is not None
+        return (self.checked and not self.skipped and not self.problems
+                and self.extended is not None)
 
     def to_dict(self) -> dict[str, Any]:
         return {"joint": self.name, "valve": self.valve, "adc": self.adc,
@@ -262,6 +264,7 @@ class CalibrationProgram:
 
     def _finish_joint(self, r: JointResult) -> None:
         r.problems = check(r, self.limits)
+        r.checked = True
         if r.ok:
             ext, con = r.extended or 0, r.contracted or 0
             sense = "reversed" if ext < con else "direct"

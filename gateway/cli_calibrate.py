@@ -25,7 +25,7 @@ from pathlib import Path
 from typing import Any, ClassVar
 
 from firmware_proto.messages import Config
-from gateway.calibration import CalibrationProgram, drift, write_robot
+from gateway.calibration import CalibrationProgram, JointResult, drift, write_robot
 from gateway.cli_run import UsageError, add_stand_port, is_simulated, stand_port
 from gateway.exceptions import GatewayError
 from gateway.link import SerialLink
@@ -142,17 +142,21 @@ def calibrate(args: argparse.Namespace) -> int:
         summary = runner.run()
     runner.link.close()
     print(f"\nsession: {summary.stop_reason}; safe stop: {summary.safe_stop}")
-    measured = [r for r in program.results if r.extended is not None]
+    measured = [r for r in program.results if r.checked]
+    left = [r for r in program.results if not r.checked and not r.skipped]
     if not measured:
         print("nothing was measured; no robot file written")
+        _tell_left(left, args)
         return summary.exit_code or 1
     print(f"\n{'joint':<10} {'contracted':>10} {'extended':>9} {'noise':>6}  verdict")
     for r in program.results:
         if r.skipped:
             print(f"{r.name:<10} {'':>10} {'':>9} {'':>6}  skipped (kept)")
-        elif r.extended is not None:
+        elif r.checked:
             verdict = "ok" if r.ok else "PROBLEM: " + "; ".join(r.problems)
             print(f"{r.name:<10} {r.contracted:>10} {r.extended:>9} {r.noise:>6.1f}  {verdict}")
+        elif r.rest:
+            print(f"{r.name:<10} {'':>10} {'':>9} {'':>6}  stopped halfway: not kept")
     if args.robot is not None:
         rows = drift(robot, measured)
         print(f"\ndrift against {args.robot}:")
@@ -166,12 +170,31 @@ def calibrate(args: argparse.Namespace) -> int:
     except (GatewayError, OSError) as exc:
         print(f"fourphase calibrate: could not write {args.out}: {exc}", file=sys.stderr)
         return 1
-    bad = [r.name for r in program.results if r.extended is not None and not r.ok]
+    bad = [r.name for r in measured if not r.ok]
     print(f"\nwrote {args.out} (validated)" + (f"; these kept their old calibration: "
                                                  f"{', '.join(bad)}" if bad else ""))
+    _tell_left(left, args)
     if summary.outcome not in ("completed",):
         return summary.exit_code
     return 1 if bad or not program.finished else 0
+
+
+def _tell_left(left: list[JointResult], args: argparse.Namespace) -> None:
+    """After a stop: which joints were not calibrated, and the command that goes on."""
+    if not left:
+        return
+    joints = ",".join(f"{r.leg}.{r.cylinder}" for r in left)
+    print(f"not calibrated (the session stopped first): {', '.join(r.name for r in left)}")
+    resume = ["fourphase calibrate"]
+    if args.port != "auto":
+        resume.append(f"--port {args.port}")
+    if args.duty != 35:
+        resume.append(f"--duty {args.duty}")
+    if args.out.exists():
+        resume.append(f"--robot {args.out} --out {args.out} --force")
+    else:
+        resume += ([f"--robot {args.robot}"] if args.robot else []) + [f"--out {args.out}"]
+    print("to go on with them: " + " ".join([*resume, f"--only {joints}"]))
 
 
 def _packaged_robot_text() -> str:

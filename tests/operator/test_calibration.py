@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -96,6 +98,13 @@ def test_a_pot_that_makes_no_sense_is_refused_with_the_reason(kw: dict[str, obje
 
 def test_a_good_pot_passes_every_check() -> None:
     assert check(result()) == []
+
+
+def test_a_joint_stopped_before_its_checks_is_not_written_to_the_robot_file() -> None:
+    r = result()  # both ends measured, then the session stopped on the way back: unchecked
+    text = (Path(__file__).parents[2] / "gateway" / "robots" / "peng2006.toml").read_text()
+    assert not r.ok
+    assert write_robot(text, [r])[0] == text
 
 
 @pytest.mark.hil
@@ -192,3 +201,41 @@ def test_calibrate_will_not_overwrite_a_robot_file(tmp_path: Path) -> None:
                           capture_output=True, text=True, timeout=60, check=False)
     assert proc.returncode == 2 and "give --force" in proc.stderr
     assert out.read_text() == "precious"
+
+
+@pytest.mark.hil
+@realtime
+def test_calibrate_stopped_in_the_middle_of_a_joint_keeps_the_joints_done_and_says_how_to_go_on(
+    tmp_path: Path,
+) -> None:
+    plant = StandPlant(seed=3)
+    plant.speed[1] = 0.2  # LF beta moves slowly: its sweep takes seconds, a stop lands in it
+    dev = VirtualDevice(plant)
+    path = dev.serve_pty()
+    out = tmp_path / "robot.toml"
+    try:
+        proc = subprocess.Popen([*FOURPHASE, "calibrate", "--port", path, "--yes", "--only",
+                                 "LF.alpha,LF.beta", "--duty", "60", "--out", str(out)],
+                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        assert proc.stdout is not None
+        seen = ""
+        while "[2/2] LF beta" not in seen:
+            line = proc.stdout.readline()
+            assert line, seen
+            seen += line
+        time.sleep(8.5)  # LF beta extended (about 4.5 s), contracting (8 s more)
+        proc.send_signal(signal.SIGTERM)
+        rest, _ = proc.communicate(timeout=30)
+    finally:
+        dev.close()
+    text = seen + rest
+    assert proc.returncode == 128 + signal.SIGTERM, text
+    assert "Traceback" not in text
+    assert "safe stop: DISARM acknowledged" in text
+    assert "LF beta" in text and "stopped halfway: not kept" in text
+    assert f"--robot {out} --out {out} --force --only LF.beta" in text
+    robot = load_robot(out)
+    lo, hi = plant.pots[0]
+    alpha = robot.leg("LF").alpha
+    assert abs(alpha.raw_min - lo) <= 4 and abs(alpha.raw_max - hi) <= 4, "LF alpha is kept"
+    assert robot.leg("LF").beta == load_robot().leg("LF").beta, "LF beta is left as it was"
