@@ -7,7 +7,7 @@ keeps the channel driven until ``hold_ms`` of device time after it (``first_hold
 after the first one, longer than the terminal's repeat delay); when the repeats stop — the
 key was released, the terminal lost, the console gone — the channel returns to its safe
 mode within that time.  A request for another channel or mode ends the current jog first:
-never two channels at once.
+never two channels at once.  Device time going back (the device rebooted) ends the jog.
 
 Sans-I/O and deterministic: requests take effect at the next sample, and time is the
 samples' device time (``t_us``).
@@ -91,11 +91,12 @@ class JogProgram:
     # ------------------------------------------------------------------ the step
     def step(self, state: State) -> JogResult:
         t = state.t_us
+        went_back = t < self._t_us  # the device restarted (a reboot): its clock did too
         self._t_us = t
         req, self._request = self._request, None
-        if self._release:
+        if self._release or went_back:
             self._release = False
-            self.active = None
+            self.active = None  # a jog's end is in the old clock's time: it ends here
         if req is not None:
             ch, mode, duty = req
             a = self.active

@@ -298,6 +298,25 @@ def test_a_jog_is_a_dead_mans_handle_in_device_time() -> None:
     assert [k for k, v in enumerate(cmd) if v.mode != ValveMode.LOCK] == [4]
 
 
+def test_a_jog_held_when_the_device_rebooted_does_not_drive_after_the_re_arm() -> None:
+    from firmware_proto.messages import LOCKED
+
+    prog = JogProgram(hold_ms=100, first_hold_ms=500)
+
+    def at(ms: int) -> tuple[ValveMode, int]:
+        st = State(ms * 1000, ms, (512,) * 16, 0, 0, 0, LOCKED, DeviceState.ARMED,
+                   StateFlags.NONE)
+        v = prog.step(st).command[3]
+        return v.mode, v.duty
+
+    prog.jog(3, "EXTEND", 50)
+    assert at(600_000) == (ValveMode.EXTEND, 50)  # ten minutes into the session
+    # the link is lost, the device reboots (its clock starts again at 0), the operator
+    # re-arms without touching a key:
+    assert at(20) == (ValveMode.LOCK, 0)
+    assert at(30) == (ValveMode.LOCK, 0)
+
+
 @pytest.fixture
 def simavr_board() -> Iterator[tuple[SimavrBoard, HeldPlant]]:
     plant = HeldPlant()
