@@ -66,7 +66,8 @@ def replay_on_a_terminal(path: Path, *extra: str) -> tuple[int, str]:
 def test_a_long_replay_on_a_terminal_shows_a_progress_bar(long_session: Path) -> None:
     code, err = replay_on_a_terminal(long_session)
     assert code == 0, err
-    assert "re-run" in err and "24000/24000" in err, err
+    # (tqdm draws at most ten times a second, and clears the bar at the end: any frame will do)
+    assert "re-run:" in err and "/24000 [" in err and "batch/s" in err, err
 
 
 def test_no_progress_and_a_pipe_show_none(long_session: Path) -> None:
