@@ -273,16 +273,22 @@ def test_a_console_that_goes_away_stops_the_session_safely(
     assert bench.device.core.state == DeviceState.CONFIGURED
 
 
+def channel_3_at(prog: JogProgram, ms: int) -> tuple[ValveMode, int]:
+    """Channel 3's mode and duty after a sample at device time ``ms``."""
+    from firmware_proto.messages import LOCKED
+
+    st = State(ms * 1000, ms, (512,) * 16, 0, 0, 0, LOCKED, DeviceState.ARMED, StateFlags.NONE)
+    v = prog.step(st).command[3]
+    return v.mode, v.duty
+
+
 def test_a_jog_is_a_dead_mans_handle_in_device_time() -> None:
     from firmware_proto.messages import LOCKED
 
     prog = JogProgram(hold_ms=100, first_hold_ms=500)
 
     def at(ms: int) -> tuple[ValveMode, int]:
-        st = State(ms * 1000, ms, (512,) * 16, 0, 0, 0, LOCKED, DeviceState.ARMED,
-                   StateFlags.NONE)
-        v = prog.step(st).command[3]
-        return v.mode, v.duty
+        return channel_3_at(prog, ms)
 
     prog.jog(3, "CONTRACT", 40)
     assert at(0) == (ValveMode.CONTRACT, 40)
@@ -299,15 +305,10 @@ def test_a_jog_is_a_dead_mans_handle_in_device_time() -> None:
 
 
 def test_a_jog_held_when_the_device_rebooted_does_not_drive_after_the_re_arm() -> None:
-    from firmware_proto.messages import LOCKED
-
     prog = JogProgram(hold_ms=100, first_hold_ms=500)
 
     def at(ms: int) -> tuple[ValveMode, int]:
-        st = State(ms * 1000, ms, (512,) * 16, 0, 0, 0, LOCKED, DeviceState.ARMED,
-                   StateFlags.NONE)
-        v = prog.step(st).command[3]
-        return v.mode, v.duty
+        return channel_3_at(prog, ms)
 
     prog.jog(3, "EXTEND", 50)
     assert at(600_000) == (ValveMode.EXTEND, 50)  # ten minutes into the session
