@@ -33,6 +33,7 @@ from typing import Any
 from mcap.writer import CompressionType, Writer
 
 from gateway.exceptions import RecorderError, RecorderWriteError
+from gateway.paths import place_problem
 from gateway.schemas import RAW_ENCODING, RAW_TOPICS, SCHEMAS, TOPICS
 
 PROFILE = "fourphase"
@@ -79,14 +80,9 @@ def check_folder_writable(path: Path) -> None:
     The nearest folder of ``path`` that exists must be a directory this process may write
     in (a regular file in the way, or a read-only place, raises :class:`RecorderError`).
     """
-    folder = path.parent
-    while not folder.exists() and folder != folder.parent:
-        folder = folder.parent
-    if not folder.is_dir():
-        raise RecorderError(f"cannot write {path}: {folder} is not a directory")
-    if not os.access(folder, os.W_OK | os.X_OK):
-        raise RecorderError(f"cannot write {path}: {folder} is not writable (read-only or "
-                            "no permission)")
+    problem = place_problem(path)
+    if problem is not None:
+        raise RecorderError(f"cannot write {path}: {problem}")
 
 
 class SessionRecorder:

@@ -17,7 +17,6 @@ checked, and a failing property's 1 comes first) or an option is wrong; 130 inte
 from __future__ import annotations
 
 import argparse
-import os
 import signal
 import sys
 import threading
@@ -25,6 +24,7 @@ from pathlib import Path
 from types import FrameType, TracebackType
 from typing import Any
 
+from gateway.paths import place_problem
 from replay.check import Verdict, iter_check, session_trace, write_failure
 from replay.divergence import EXIT_BAD_FILE
 from replay.engine import REAL
@@ -66,15 +66,10 @@ def session_files(paths: list[Path]) -> list[Path]:
 def out_problem(out: Path) -> str | None:
     """Why shrunk failures could not be written under ``out`` (None if they can): said
     before the search, not after it."""
-    p = out
-    while not p.exists() and p.parent != p:
-        p = p.parent
-    if not p.is_dir():
-        return (f"--out {out} is a file, not a folder" if p == out else
-                f"--out {out}: {p} is a file, not a folder")
-    if not os.access(p, os.W_OK | os.X_OK):
-        return f"--out {out}: cannot write in {p}"
-    return None
+    problem = place_problem(out, folder=True)
+    if problem is None:
+        return None
+    return f"--out {problem}" if problem.startswith(f"{out} ") else f"--out {out}: {problem}"
 
 
 class _CtrlC:

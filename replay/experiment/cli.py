@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import os
 import signal
 import sys
 import threading
@@ -25,6 +24,7 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
+from gateway.paths import place_problem
 from replay.exceptions import ExperimentError
 from replay.experiment.plan import (
     DEVELOPMENT_SEEDS,
@@ -107,15 +107,9 @@ def _check_out(path: Path) -> None:
     if path.exists() and not path.is_dir():
         raise ExperimentError(f"--out {path} is a file, not a folder: give a folder for the "
                               "report (it is made if missing)")
-    folder = path
-    while not folder.exists() and folder != folder.parent:
-        folder = folder.parent
-    if not folder.is_dir():
-        raise ExperimentError(f"cannot write the report to --out {path}: {folder} is a file, "
-                              "not a folder")
-    if not os.access(folder, os.W_OK | os.X_OK):
-        raise ExperimentError(f"cannot write the report to --out {path}: {folder} is not "
-                              "writable (read-only or no permission)")
+    problem = place_problem(path, folder=True)
+    if problem is not None:
+        raise ExperimentError(f"cannot write the report to --out {path}: {problem}")
 
 
 def _out_folder(path: Path) -> Path:

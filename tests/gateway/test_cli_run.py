@@ -93,7 +93,7 @@ def test_a_log_under_a_regular_file_is_refused_before_the_port_is_opened(
     (in_tmp / "notes").write_text("precious")
     code, out, err = run(["--log", "notes/s.mcap", "--duration", "0.5"], capsys)
     assert code == 2, out + err
-    assert "cannot write notes/s.mcap: notes is not a directory" in err
+    assert "cannot write notes/s.mcap: notes is a file, not a folder" in err
     assert "device:" not in out and (in_tmp / "notes").read_text() == "precious"
 
 

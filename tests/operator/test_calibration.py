@@ -167,7 +167,7 @@ def test_calibrate_refuses_bad_input_before_moving_anything(argv: list[str], mes
 
 @pytest.mark.parametrize(("out", "message"), [
     ("a-folder", "--out {tmp}/a-folder is a directory"),
-    ("a-file/robot.toml", "{tmp}/a-file is not a directory"),
+    ("a-file/robot.toml", "{tmp}/a-file is a file, not a folder"),
 ])
 def test_calibrate_refuses_an_out_file_it_could_not_write_before_moving_anything(
     out: str, message: str, tmp_path: Path,
