@@ -81,21 +81,23 @@ def is_simulated(url: str) -> bool:
     return os.path.realpath(url).startswith("/dev/pts/")
 
 
-def _positive_float(text: str) -> float:
+def float_arg(text: str) -> float:
+    """A number (its range is the caller's to check)."""
     try:
-        v = float(text)
+        return float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+
+
+def _positive_float(text: str) -> float:
+    v = float_arg(text)
     if not math.isfinite(v) or v <= 0:
         raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text}")
     return v
 
 
 def _nonneg_float(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    v = float_arg(text)
     if not math.isfinite(v) or v < 0:
         raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text}")
     return v
@@ -111,10 +113,7 @@ def integer_arg(text: str) -> int:
 
 def _int_in(lo: int, hi: int) -> Any:
     def parse(text: str) -> int:
-        try:
-            v = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+        v = integer_arg(text)
         if not lo <= v <= hi:
             raise argparse.ArgumentTypeError(f"must be within {lo}..{hi}, got {v}")
         return v
@@ -127,10 +126,7 @@ def seed_arg(text: str) -> int:
     :func:`gateway.limits.seed_problem`'s rule, the robot file's ``learner.seed``."""
     from gateway.limits import seed_problem
 
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+    v = integer_arg(text)
     problem = seed_problem(v)
     if problem is not None:
         raise argparse.ArgumentTypeError(problem)

@@ -203,11 +203,6 @@ class RobotDescription:
     legs: tuple[LegDescription, ...]  #: LF, RF, LB, RB
     source: Mapping[str, Any] = field(repr=False, compare=False)  #: the validated mapping
 
-    @property
-    def wci_range_ms(self) -> tuple[int, int]:
-        """The walking cycle intervals this robot's controller can keep (:func:`wci_range_ms`)."""
-        return wci_range_ms(self.tick_hz)
-
     def wci_problem(self, ms: int) -> str | None:
         """Why ``ms`` cannot be this robot's walking cycle interval, or None."""
         return wci_problem(ms, self.tick_hz)

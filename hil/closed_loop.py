@@ -26,9 +26,12 @@ from hil.exceptions import ClosedLoopError
 from hil.model.robot import RobotModel
 from hil.terrain import Terrain, parse_terrain
 
-__all__ = ["CODE_NAMES", "RunResult", "SimState", "run"]
+__all__ = ["CODE_NAMES", "MAX_DURATION_S", "RunResult", "SimState", "run"]
 
 #: Table 6.1 code → name (0: no behaviour active).
+#: the longest run, in robot seconds (a day): ``run(duration_s=...)`` and ``sim --duration``
+MAX_DURATION_S = 24 * 3600
+
 CODE_NAMES = (
     "None",
     "Backward@1",
@@ -237,8 +240,9 @@ def run(
     ctrl = Controller(robot, wci_ms=wci_ms, learn=learn, seed=seed)
     tick_us = 1_000_000 // robot.tick_hz
     if duration_s is not None:
-        if not 0.0 < duration_s <= 24 * 3600:
-            raise ClosedLoopError(f"duration_s must be within (0, 86400], got {duration_s}")
+        if not 0.0 < duration_s <= MAX_DURATION_S:
+            raise ClosedLoopError(f"duration_s must be within (0, {MAX_DURATION_S}], got "
+                                  f"{duration_s}")
         max_ticks = round(duration_s * robot.tick_hz)
         max_fires = -1
     else:

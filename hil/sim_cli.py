@@ -25,13 +25,13 @@ import time
 from typing import Any
 
 from firmware_proto.messages import DeviceState, State, StateFlags
-from gateway.cli_run import integer_arg, seed_arg
+from gateway.cli_run import float_arg, integer_arg, seed_arg
 from gateway.controller import StepResult
 from gateway.exceptions import GatewayError
 from gateway.robot import load_robot
 from gateway.schemas import JsonEncoder
 from gateway.signals import StopSignals
-from hil.closed_loop import SimState, run
+from hil.closed_loop import MAX_DURATION_S, SimState, run
 from hil.exceptions import HilError
 from hil.model.robot import RobotModel
 from hil.terrain import parse_terrain
@@ -73,12 +73,10 @@ def register(subparsers: Any) -> None:
 
 def _duration(text: str) -> float:
     """``--duration``, checked before anything (a ``--log`` file) is created."""
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not (math.isfinite(v) and 0 < v <= 24 * 3600):
-        raise argparse.ArgumentTypeError(f"must be within (0, 86400] seconds, got {text}")
+    v = float_arg(text)
+    if not (math.isfinite(v) and 0 < v <= MAX_DURATION_S):
+        raise argparse.ArgumentTypeError(f"must be within (0, {MAX_DURATION_S}] seconds, got "
+                                         f"{text}")
     return v
 
 
