@@ -5,7 +5,7 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import pytest
@@ -78,23 +78,19 @@ def serve_linked_at(link: Path, duration: str = "5") -> subprocess.CompletedProc
         capture_output=True, text=True, timeout=30)
 
 
-def test_serve_names_the_link_it_could_not_make_and_exits_2(tmp_path: Path) -> None:
-    bad = tmp_path / "no-such-folder" / "robot"
-    proc = serve_linked_at(bad)
-    assert proc.returncode == 2
-    assert proc.stderr.strip() == (f"fourphase device serve: cannot make {bad} point at the "
-                                   f"pty: its folder {bad.parent} does not exist")
-
-
-def test_serve_names_a_file_in_the_way_of_the_links_folder_not_its_temporary_name(
-    tmp_path: Path,
+@pytest.mark.parametrize(("make", "why"), [
+    (lambda tmp: None, "its folder {folder} does not exist"),
+    (lambda tmp: (tmp / "notes").write_text("a file"), "{folder} is not a folder"),
+], ids=["no folder", "a file in the way"])
+def test_serve_names_the_link_it_could_not_make_not_its_temporary_name_and_exits_2(
+    tmp_path: Path, make: Callable[[Path], object], why: str,
 ) -> None:
-    (tmp_path / "notes").write_text("a file")
+    make(tmp_path)
     bad = tmp_path / "notes" / "robot"
     proc = serve_linked_at(bad)
     assert proc.returncode == 2
     assert proc.stderr.strip() == (f"fourphase device serve: cannot make {bad} point at the "
-                                   f"pty: {bad.parent} is not a folder")
+                                   f"pty: " + why.format(folder=bad.parent))
 
 
 def test_serve_never_replaces_a_file_that_is_not_a_symlink_with_its_link(

@@ -23,6 +23,12 @@ def replay(path: Path, capsys: pytest.CaptureFixture[str], *extra: str) -> tuple
     return code, text
 
 
+def replay_without(topic: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+                   ) -> tuple[int, str]:
+    """:func:`replay` of the corpus's run session with every ``topic`` message left out."""
+    return replay(rewrite(RUN, tmp_path / "without.mcap", without(topic)), capsys)
+
+
 def test_a_missing_file_is_named(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     code, text = replay(tmp_path / "nope.mcap", capsys)
     assert code == 2 and "cannot read session" in text and "nope.mcap" in text
@@ -68,9 +74,7 @@ def test_an_mcap_file_of_another_profile_is_refused(tmp_path: Path) -> None:
 
 def test_a_session_without_state_names_what_it_holds(tmp_path: Path,
                                                      capsys: pytest.CaptureFixture[str]) -> None:
-    bad = rewrite(RUN, tmp_path / "nostate.mcap",
-                  without("/state"))
-    code, text = replay(bad, capsys)
+    code, text = replay_without("/state", tmp_path, capsys)
     assert code == 2 and "holds no /state channel" in text and "/cmd" in text
 
 
@@ -164,9 +168,7 @@ def test_a_command_message_of_bad_json_stops_the_replay_there_and_says_so(
 
 def test_a_run_session_without_link_tx_says_its_states_cannot_be_checked_not_that_they_differ(
         tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    bad = rewrite(RUN, tmp_path / "notx.mcap",
-                  without("/link/tx"))
-    code, text = replay(bad, capsys)
+    code, text = replay_without("/link/tx", tmp_path, capsys)
     assert code == 0, text
     assert "input divergence" not in text
     assert "which is not recorded: the recorded STATEs cannot be checked" in text
@@ -174,18 +176,14 @@ def test_a_run_session_without_link_tx_says_its_states_cannot_be_checked_not_tha
 
 def test_a_session_without_events_does_not_call_its_link_tx_missing(
         tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    bad = rewrite(RUN, tmp_path / "noev.mcap",
-                  without("/events"))
-    code, text = replay(bad, capsys)
+    code, text = replay_without("/events", tmp_path, capsys)
     assert code == 0, text
     assert "no segment events" in text and "no raw bytes recorded (/link/tx)" not in text
 
 
 def test_a_run_session_without_cmd_compares_the_rest_and_is_not_an_input_divergence(
         tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    bad = rewrite(RUN, tmp_path / "nocmd.mcap",
-                  without("/cmd"))
-    code, text = replay(bad, capsys)
+    code, text = replay_without("/cmd", tmp_path, capsys)
     assert code == 0, text
     assert "no /cmd recorded: the" in text and "CMDs on /link/tx are not compared" in text
     assert "(not recorded: /cmd)" in text
@@ -262,9 +260,7 @@ def test_the_verdict_names_only_the_outputs_it_compared(
         tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     code, text = replay(RUN, capsys)
     assert code == 0 and "decisions, commands and observations reproduced" in text, text
-    bad = rewrite(RUN, tmp_path / "nocmd.mcap",
-                  without("/cmd"))
-    code, text = replay(bad, capsys)
+    code, text = replay_without("/cmd", tmp_path, capsys)
     assert code == 0, text
     assert "verdict: bit-exact" in text and "decisions and observations reproduced" in text
     assert "commands" not in text.split("verdict:")[1]
