@@ -10,8 +10,8 @@ The same ``--seed`` draws the same examples.
 
 Exit codes: 0 every property holds on every session; 1 some property fails (the table and
 the session files say which, where); 2 a session cannot be used (the others are still
-checked, and a failing property's 1 comes first) or an option is wrong; 130 interrupted
-(Ctrl-C): the checks finished so far are listed and their failures written.
+checked, and a failing property's 1 comes first) or an option is wrong; 128 + N after signal N
+(130 for Ctrl-C): the checks finished so far are listed and their failures written.
 """
 
 from __future__ import annotations
@@ -19,12 +19,11 @@ from __future__ import annotations
 import argparse
 import signal
 import sys
-import threading
 from pathlib import Path
-from types import FrameType, TracebackType
 from typing import Any
 
 from gateway.paths import place_problem
+from gateway.signals import StopSignals
 from replay.check import Verdict, iter_check, session_trace, write_failure
 from replay.divergence import EXIT_BAD_FILE
 from replay.engine import REAL
@@ -70,32 +69,6 @@ def out_problem(out: Path) -> str | None:
     if problem is None:
         return None
     return f"--out {problem}" if problem.startswith(f"{out} ") else f"--out {out}: {problem}"
-
-
-class _CtrlC:
-    """Ctrl-C (SIGINT) during the search, taken as a request that the search acts on at its
-    next example.  The default KeyboardInterrupt is raised wherever Python happens to be,
-    and inside a garbage collector callback (Hypothesis keeps one) it is printed as
-    "Exception ignored" and lost: the check ran on to the end and exited 0.  A second
-    Ctrl-C interrupts at once."""
-
-    def __init__(self) -> None:
-        self.requested = False
-        self._old: Any = None
-
-    def __enter__(self) -> _CtrlC:
-        if threading.current_thread() is threading.main_thread():
-            self._old = signal.signal(signal.SIGINT, self._handler)
-        return self
-
-    def _handler(self, signum: int, frame: FrameType | None) -> None:
-        self.requested = True
-        signal.signal(signal.SIGINT, self._old)
-
-    def __exit__(self, kind: type[BaseException] | None, exc: BaseException | None,
-                 tb: TracebackType | None) -> None:
-        if self._old is not None:
-            signal.signal(signal.SIGINT, self._old)
 
 
 def _err(text: str) -> None:
@@ -144,11 +117,15 @@ def main(args: argparse.Namespace) -> int:
         bar = tqdm(total=len(traces) * len(props) * args.examples, unit="ex",
                    desc="check", file=sys.stderr, dynamic_ncols=True, leave=True,
                    mininterval=0.1 if sys.stderr.isatty() else 30.0)
-    ctrl_c = _CtrlC()
+    # A stop signal is a request the search acts on at its next example: the default
+    # KeyboardInterrupt is raised wherever Python happens to be, and inside a garbage
+    # collector callback (Hypothesis keeps one) it is printed as "Exception ignored" and
+    # lost (the check ran on to the end and exited 0).  A second signal interrupts at once.
+    stops = StopSignals()
     running = [""]
 
     def progress(prop: str, phase: str) -> None:
-        if ctrl_c.requested:
+        if stops.signal is not None:
             raise KeyboardInterrupt
         running[0] = prop
         if bar is not None:
@@ -159,7 +136,7 @@ def main(args: argparse.Namespace) -> int:
 
     verdicts: list[Verdict] = []
     interrupted = None
-    with ctrl_c:
+    with stops:
         try:
             for f, trace in traces:
                 try:
@@ -177,9 +154,11 @@ def main(args: argparse.Namespace) -> int:
                 bar.close()
     code = _table(verdicts, args, complete=not unusable and interrupted is None)
     if interrupted is not None:
-        _err(f"interrupted (Ctrl-C) during {interrupted}: {len(verdicts)} of "
+        sig = stops.signal or signal.SIGINT
+        how = "interrupted (Ctrl-C)" if sig == signal.SIGINT else stops.text()
+        _err(f"{how} during {interrupted}: {len(verdicts)} of "
              f"{len(traces) * len(props)} checks done (listed above), the rest not run")
-        return 130
+        return 128 + sig
     if unusable:
         _err(f"{len(unusable)} of {len(files)} session files could not be used (not checked): "
              + ", ".join(unusable))

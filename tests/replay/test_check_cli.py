@@ -124,16 +124,18 @@ def test_failures_that_cannot_be_written_are_still_reported_with_their_example(
     assert "cannot write the shrunk failures" in out.err and "--seed 0" in out.err
 
 
-def test_ctrl_c_stops_the_check_and_lists_the_checks_done_even_inside_the_gc(
-        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+@pytest.mark.parametrize(("sig", "says"), [(signal.SIGINT, "interrupted (Ctrl-C) during"),
+                                          (signal.SIGTERM, "stopped by SIGTERM during")])
+def test_a_stop_signal_stops_the_check_and_lists_the_checks_done_even_inside_the_gc(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str], sig: int, says: str) -> None:
     # a KeyboardInterrupt raised in a garbage collector callback (Hypothesis keeps one) is
-    # printed as "Exception ignored" and lost: Ctrl-C must not depend on where it lands
+    # printed as "Exception ignored" and lost: a stop must not depend on where it lands
     seen = [0]
 
     def ctrl_c_in_the_gc(phase: str, info: dict[str, int]) -> None:
         seen[0] += 1
         if seen[0] == 300:
-            signal.raise_signal(signal.SIGINT)
+            signal.raise_signal(sig)
 
     gc.callbacks.append(ctrl_c_in_the_gc)
     try:
@@ -143,9 +145,9 @@ def test_ctrl_c_stops_the_check_and_lists_the_checks_done_even_inside_the_gc(
         gc.callbacks.remove(ctrl_c_in_the_gc)
     out = capsys.readouterr()
     assert seen[0] >= 300, "the gc never ran: the test proves nothing"
-    assert code == 130, out.out
+    assert code == 128 + sig, out.out
     assert "every property holds" not in out.out
-    assert "interrupted (Ctrl-C) during" in out.err and "checks done (listed above)" in out.err
+    assert says in out.err and "checks done (listed above)" in out.err
 
 
 def test_a_progress_bar_that_is_not_on_a_terminal_does_not_flood_the_log(tmp_path: Path) -> None:
